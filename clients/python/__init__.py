@@ -1,0 +1,1 @@
+"""TEDi Stream Python client (arrives with the clients issue)."""

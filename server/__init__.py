@@ -1,0 +1,1 @@
+"""TEDi Stream server (arrives with the server issue)."""

@@ -1,0 +1,383 @@
+"""Training TEDi: per-frame noise levels, the three losses, EMA weights, checkpoints, resume.
+
+One step (Sec. 3.2): take clean windows x0 (B, C, K); give every frame its own level, drawn per
+sample either i.i.d. uniform in [0, T) (probability p, the paper's random schedule) or as one of
+the inference staircases (s-frame steps for each trained frames-per-step s); noise them with
+q_sample; the network predicts x0; minimise the weighted losses.
+
+Run folder (`out`): `train.csv` (log), `loss.png` (curves), `last.pt` (full state for
+--resume), `model.pt` (the EMA model alone, what sampling loads).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import logging
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+from tqdm import tqdm
+
+from tedi_core.augment import Mirror, augment_batch
+from tedi_core.checkpoint import model_payload, read_checkpoint, save_checkpoint
+from tedi_core.config import ModelConfig, TrainConfig
+from tedi_core.dataset import Corpus, WindowDataset
+from tedi_core.distributed import DistInfo
+from tedi_core.features import FeatureLayout
+from tedi_core.losses import LossTerms, TediLoss
+from tedi_core.normalizer import Normalizer
+from tedi_core.rotations import sixd_to_matrix
+from tedi_core.schedule import NoiseSchedule, staircase
+from tedi_core.unet import Unet1D
+
+log = logging.getLogger(__name__)
+
+CSV_FIELDS = (
+    "step",
+    "seconds",
+    "lr",
+    "loss",
+    "recon",
+    "fk",
+    "foot",
+    "val_loss",
+    "val_recon",
+    "val_fk",
+    "val_foot",
+    "it_per_s",
+)
+
+
+def sample_training_levels(
+    batch: int, config: ModelConfig, p_random: float, shared: bool, generator: torch.Generator
+) -> Tensor:
+    """(B, K) levels: per sample i.i.d. random with probability p_random, else a staircase.
+
+    With `shared` (the authors' curriculum) the random samples use one level for all frames.
+    """
+    k = config.window
+    if shared:
+        random = torch.randint(0, k, (batch, 1), generator=generator).expand(batch, k)
+    else:
+        random = torch.randint(0, k, (batch, k), generator=generator)
+    stairs = torch.stack([staircase(k, s) for s in config.frames_per_step])  # (S, K)
+    pick = torch.randint(0, len(config.frames_per_step), (batch,), generator=generator)
+    use_random = torch.rand(batch, generator=generator) < p_random
+    return torch.where(use_random[:, None], random, stairs[pick])
+
+
+class Ema:
+    """Exponential moving average of a network's weights (float32 copies)."""
+
+    def __init__(self, network: nn.Module, decay: float) -> None:
+        self.decay = decay
+        self.weights = {k: v.detach().clone().float() for k, v in network.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, network: nn.Module, step: int) -> None:
+        decay = min(self.decay, (1 + step) / (10 + step))  # short memory early on
+        for k, v in network.state_dict().items():
+            if v.dtype.is_floating_point:
+                self.weights[k].lerp_(v.float(), 1 - decay)
+            else:
+                self.weights[k].copy_(v)
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    out: Path
+
+    @property
+    def csv(self) -> Path:
+        return self.out / "train.csv"
+
+    @property
+    def plot(self) -> Path:
+        return self.out / "loss.png"
+
+    @property
+    def last(self) -> Path:
+        return self.out / "last.pt"
+
+    @property
+    def model(self) -> Path:
+        return self.out / "model.pt"
+
+
+class Trainer:
+    def __init__(
+        self,
+        corpus: Corpus,
+        model_cfg: ModelConfig,
+        train_cfg: TrainConfig,
+        out: Path,
+        dist: DistInfo,
+        device: torch.device,
+        progress: bool = True,
+    ) -> None:
+        self.corpus, self.model_cfg, self.cfg = corpus, model_cfg, train_cfg
+        self.files, self.dist, self.device, self.progress = RunFiles(out), dist, device, progress
+        train_ids, val_ids = corpus.split(train_cfg.val_fraction)
+        k = model_cfg.window
+        self.train_clips = [
+            corpus.features[i] for i in train_ids if corpus.features[i].shape[0] >= k
+        ]
+        self.val_clips = [corpus.features[i] for i in val_ids if corpus.features[i].shape[0] >= k]
+        if not self.train_clips:
+            raise ValueError(f"no training clip is at least {k} frames long")
+        self.normalizer = Normalizer.fit(self.train_clips)
+        skel = corpus.skeleton
+        self.layout = FeatureLayout.for_skeleton(skel)
+        self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
+        self.top_joints = [j for j, p in enumerate(skel.parents) if p < 0]
+        self.schedule = NoiseSchedule(k).to(device)
+        self.loss = TediLoss(
+            skel,
+            self.normalizer.to(device),
+            model_cfg.fps,
+            train_cfg.loss,
+            train_cfg.w_recon,
+            train_cfg.w_fk,
+            train_cfg.w_foot,
+        )
+        torch.manual_seed(train_cfg.seed)
+        self.network = Unet1D(model_cfg.unet).to(device)
+        self.ema = Ema(self.network, train_cfg.ema_decay)
+        self.optimizer = torch.optim.AdamW(
+            self.network.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
+        )
+        self.step = 0
+        self.generator = torch.Generator().manual_seed(train_cfg.seed * 1000 + dist.rank)
+        self.fingerprint = data_fingerprint(corpus, train_cfg.val_fraction)
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self, resume: bool = False) -> None:
+        if resume and self.files.last.exists():
+            self._load_state()
+        self.files.out.mkdir(parents=True, exist_ok=True)
+        trained = self.dist.wrap(self.network)
+        batches = self._batches()
+        bar = tqdm(
+            total=self.cfg.steps,
+            initial=self.step,
+            desc="training",
+            unit="it",
+            disable=not (self.progress and self.dist.is_main),
+            dynamic_ncols=True,
+        )
+        last_save = time.monotonic()
+        window_start, window_steps = time.monotonic(), 0
+        terms = None
+        while self.step < self.cfg.steps:
+            terms = self._train_step(trained, next(batches))
+            self.step += 1
+            window_steps += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(terms.total):.4f}", refresh=False)
+            row: dict[str, Any] | None = None
+            if self.step % self.cfg.log_every == 0 or self.step == self.cfg.steps:
+                now = time.monotonic()
+                row = {
+                    **terms.as_floats(),
+                    "it_per_s": window_steps / max(now - window_start, 1e-9),
+                }
+                window_start, window_steps = now, 0
+            if self.step % self.cfg.val_every == 0 or self.step == self.cfg.steps:
+                row = {**(row or terms.as_floats()), **self.validate()}
+            if row is not None and self.dist.is_main:
+                self._log(row)
+            if time.monotonic() - last_save > 60 * self.cfg.checkpoint_minutes:
+                self.save()
+                last_save = time.monotonic()
+        bar.close()
+        self.save()
+        self.dist.check_replicas(self.network, self.files.out)
+
+    def _train_step(self, trained: nn.Module, x0: Tensor) -> LossTerms:
+        cfg = self.cfg
+        lr = cfg.lr * lr_factor(self.step, cfg)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        shared = self.step < cfg.curriculum_steps
+        levels = sample_training_levels(
+            x0.shape[0], self.model_cfg, cfg.p_random, shared, self.generator
+        ).to(self.device)
+        noise = torch.randn(x0.shape, generator=self.generator).to(self.device)
+        x_t = self.schedule.q_sample(x0, levels, noise)
+        terms = self.loss(trained(x_t, levels), x0)
+        self.optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        torch.nn.utils.clip_grad_norm_(self.network.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.ema.update(self.network, self.step)
+        return terms.detach()
+
+    def _batches(self) -> Iterator[Tensor]:
+        """Endless augmented, normalised training batches (B, C, K) on the device."""
+        data = WindowDataset(self.train_clips, self.model_cfg.window, self.cfg.stride, None)
+        sampler = (
+            DistributedSampler(data, self.dist.world, self.dist.rank, seed=self.cfg.seed)
+            if self.dist.world > 1
+            else RandomSampler(data, generator=torch.Generator().manual_seed(self.cfg.seed))
+        )
+        loader = DataLoader(
+            data, self.cfg.batch_size, sampler=sampler, drop_last=True, num_workers=self.cfg.workers
+        )
+        epoch = self.step * self.cfg.batch_size // max(1, len(data))
+        while True:
+            if isinstance(sampler, DistributedSampler):
+                sampler.set_epoch(epoch)
+            for raw in loader:  # (B, C, K) raw features
+                x = augment_batch(
+                    raw.transpose(1, 2),
+                    self.mirror if self.cfg.mirror else None,
+                    self.top_joints,
+                    self.cfg.turn,
+                    self.generator,
+                )
+                yield self.normalizer.normalize(x).transpose(1, 2).contiguous().to(self.device)
+            epoch += 1
+
+    # -- validation -------------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Loss of the EMA network on held-out files, with fixed windows, levels and noise."""
+        if not self.val_clips:
+            return {}
+        data = WindowDataset(
+            self.val_clips, self.model_cfg.window, self.cfg.stride, self.normalizer
+        )
+        count = min(len(data), self.cfg.val_batches * self.cfg.batch_size)
+        picks = torch.linspace(0, len(data) - 1, count).long().tolist()
+        network = Unet1D(self.model_cfg.unet).to(self.device)
+        network.load_state_dict(self.ema.weights)
+        network.eval()
+        gen = torch.Generator().manual_seed(12345)
+        totals: dict[str, float] = {}
+        chunks = [picks[i : i + self.cfg.batch_size] for i in range(0, count, self.cfg.batch_size)]
+        for chunk in chunks:
+            x0 = torch.stack([data[i] for i in chunk]).to(self.device)
+            levels = sample_training_levels(
+                len(chunk), self.model_cfg, self.cfg.p_random, False, gen
+            ).to(self.device)
+            noise = torch.randn(x0.shape, generator=gen).to(self.device)
+            terms = self.loss(network(self.schedule.q_sample(x0, levels, noise), levels), x0)
+            for k, v in terms.as_floats().items():
+                totals[k] = totals.get(k, 0.0) + v * len(chunk) / count
+        return {("val_loss" if k == "total" else f"val_{k}"): v for k, v in totals.items()}
+
+    # -- files ------------------------------------------------------------------------------
+    def _log(self, row: dict[str, Any]) -> None:
+        new = not self.files.csv.exists()
+        with self.files.csv.open("a", newline="") as fh:
+            writer = csv.DictWriter(fh, CSV_FIELDS)
+            if new:
+                writer.writeheader()
+            seconds = time.time()
+            lr = self.cfg.lr * lr_factor(self.step - 1, self.cfg)
+            total = row.pop("total", None)
+            writer.writerow(
+                {
+                    "step": self.step,
+                    "seconds": f"{seconds:.1f}",
+                    "lr": f"{lr:.3g}",
+                    "loss": total,
+                    **{k: row[k] for k in row if k in CSV_FIELDS},
+                }
+            )
+
+    def save(self) -> None:
+        if not self.dist.is_main:
+            return
+        meta = {
+            "data_fingerprint": self.fingerprint,
+            "train_config": self.cfg.to_dict(),
+            "data_root": self.corpus.root,
+            "clips": len(self.corpus.clips),
+        }
+        payload = model_payload(
+            self.model_cfg, self.corpus.skeleton, self.normalizer, self.ema.weights, self.step, meta
+        )
+        save_checkpoint(self.files.model, payload)
+        state = {
+            **payload,
+            "raw_weights": {k: v.detach().cpu() for k, v in self.network.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+        }
+        save_checkpoint(self.files.last, state)
+        plot_losses(self.files.csv, self.files.plot)
+
+    def _load_state(self) -> None:
+        state = read_checkpoint(self.files.last)
+        if state["metadata"].get("data_fingerprint") != self.fingerprint:
+            log.warning("resuming on different data than %s was trained on", self.files.last)
+        self.network.load_state_dict(state["raw_weights"])
+        self.ema.weights = {k: v.clone() for k, v in state["weights"].items()}
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.step = int(state["step"])
+        log.info("resumed from %s at step %d", self.files.last, self.step)
+
+
+def lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up to 1, then cosine decay to lr_min_ratio at cfg.steps."""
+    if step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.lr_min_ratio + (1 - cfg.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def data_fingerprint(corpus: Corpus, val_fraction: float) -> str:
+    h = hashlib.sha256(f"{corpus.fps}|{val_fraction}".encode())
+    for clip, feats in zip(corpus.clips, corpus.features, strict=True):
+        h.update(f"{clip.path}|{tuple(feats.shape)}|{float(feats.double().sum()):.6e}\n".encode())
+    return h.hexdigest()[:16]
+
+
+def _sample_rotations(clips: list[Tensor], layout: FeatureLayout, limit: int = 20_000) -> Tensor:
+    """(N, J, 3, 3) local rotations from up to `limit` frames, to settle mirror frames."""
+    frames = torch.cat(clips)[:: max(1, sum(c.shape[0] for c in clips) // limit)]
+    return sixd_to_matrix(
+        frames[:, layout.rotations].double().unflatten(-1, (layout.num_joints, 6))
+    )
+
+
+def plot_losses(csv_path: Path, png_path: Path) -> None:
+    """Training and validation loss curves (log scale) from the CSV log."""
+    if not csv_path.exists():
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with csv_path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, keys in zip(axes, (("loss", "val_loss"), ("recon", "fk", "foot")), strict=True):
+        for key in keys:
+            pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key)]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), label=key, marker="." if "val" in key else None)
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    axes[0].set_title("total loss (train, validation with EMA weights)")
+    axes[1].set_title("training loss terms")
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,34 @@
+"""Shared fixtures: where the shared motion data lives, skipping cleanly where it is absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+def shared_data_dir() -> Path:
+    env = os.environ.get("TEDI_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def _need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"shared motion data not found at {path} (set TEDI_SHARED_DATA)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def bandai_dir() -> Path:
+    return _need(shared_data_dir() / "bandai-namco")
+
+
+@pytest.fixture(scope="session")
+def bandai_files(bandai_dir: Path) -> list[Path]:
+    return sorted(bandai_dir.rglob("*.bvh"))
+
+
+@pytest.fixture(scope="session")
+def cmu_files() -> list[Path]:
+    return sorted(_need(shared_data_dir() / "cmu-sample" / "bvh").glob("*.bvh"))

@@ -1,0 +1,153 @@
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tedi_core.checkpoint import load_model
+from tedi_core.config import ModelConfig, TrainConfig, read_config
+from tedi_core.dataset import load_corpus
+from tedi_core.distributed import DistInfo
+from tedi_core.schedule import staircase
+from tedi_core.train import Trainer, lr_factor, sample_training_levels
+from tests.synthetic import write_corpus
+
+TINY = """
+[model]
+window = 16
+frames_per_step = [1, 2, 4]
+[unet]
+width = 16
+multipliers = [1, 2]
+res_blocks = 1
+level_embed_dim = 32
+norm_groups = 4
+[train]
+batch_size = 4
+warmup_steps = 2
+log_every = 2
+val_every = 4
+val_batches = 1
+val_fraction = 0.3
+"""
+
+
+@pytest.fixture()
+def run_setup(tmp_path: Path) -> tuple[Path, Path]:
+    data = write_corpus(tmp_path / "data", clips=8, fps=30.0)
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    return data, config
+
+
+def trainer(data: Path, config: Path, out: Path, **overrides: object) -> Trainer:
+    corpus = load_corpus(data, cache_dir=out.parent / "cache", progress=False)
+    model_cfg, train_cfg = read_config(config, channels=49)
+    train_cfg = TrainConfig(**{**train_cfg.to_dict(), **overrides})
+    return Trainer(
+        corpus, model_cfg, train_cfg, out, DistInfo(), torch.device("cpu"), progress=False
+    )
+
+
+def test_levels_are_drawn_per_sample_from_random_and_staircase_schedules() -> None:
+    cfg = ModelConfig(
+        window=16, unet=read_config(None, 10)[0].unet.__class__(channels=10, num_levels=16)
+    )
+    gen = torch.Generator().manual_seed(0)
+    levels = sample_training_levels(512, cfg, p_random=0.5, shared=False, generator=gen)
+    assert levels.shape == (512, 16) and levels.min() >= 0 and levels.max() < 16
+    stairs = {tuple(staircase(16, s).tolist()) for s in (1, 2, 4)}
+    is_stair = [tuple(row.tolist()) in stairs for row in levels]
+    assert 0.4 < sum(is_stair) / 512 < 0.6  # p = 1/2, one draw per sample
+    seen = {tuple(row.tolist()) for row, s in zip(levels, is_stair, strict=True) if s}
+    assert seen == stairs  # every trained frames-per-step staircase appears
+    all_random = sample_training_levels(64, cfg, p_random=1.0, shared=False, generator=gen)
+    assert not any(tuple(r.tolist()) in stairs for r in all_random)
+    shared = sample_training_levels(64, cfg, p_random=1.0, shared=True, generator=gen)
+    assert torch.all(shared == shared[:, :1])
+
+
+def test_learning_rate_warms_up_then_decays() -> None:
+    cfg = TrainConfig(steps=100, warmup_steps=10, lr_min_ratio=0.1)
+    assert lr_factor(0, cfg) == pytest.approx(0.1)
+    assert lr_factor(9, cfg) == pytest.approx(1.0)
+    assert lr_factor(100, cfg) == pytest.approx(0.1)
+    assert lr_factor(55, cfg) == pytest.approx(0.55)
+
+
+def test_training_steps_lower_the_loss_on_a_fixed_batch(
+    run_setup: tuple[Path, Path], tmp_path: Path
+) -> None:
+    t = trainer(
+        *run_setup,
+        tmp_path / "run",
+        lr=3e-3,
+        warmup_steps=1,
+        steps=60,
+        w_fk=0.0,
+        w_foot=0.0,
+        p_random=1.0,
+    )
+    x0 = next(t._batches())
+    t.generator.manual_seed(0)
+    first = float(t._train_step(t.network, x0).total)
+    for _ in range(60):
+        t.generator.manual_seed(0)  # the same levels and noise each time: a fixed batch
+        last = float(t._train_step(t.network, x0).total)
+        t.step += 1
+    assert last < 0.7 * first, (first, last)
+
+
+def test_run_logs_checkpoints_and_resumes(run_setup: tuple[Path, Path], tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    trainer(*run_setup, out, steps=4).run()
+    assert {p.name for p in out.iterdir()} >= {"train.csv", "loss.png", "last.pt", "model.pt"}
+    assert load_model(out / "model.pt").step == 4
+    resumed = trainer(*run_setup, out, steps=6)
+    resumed.run(resume=True)
+    assert resumed.step == 6
+    with (out / "train.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["step"]) for r in rows] == [2, 4, 6]
+    assert rows[1]["val_loss"] and float(rows[1]["val_loss"]) > 0
+    model = load_model(out / "model.pt")
+    assert model.step == 6 and model.metadata["data_fingerprint"] == resumed.fingerprint
+
+
+@pytest.mark.slow
+def test_torchrun_with_two_processes_keeps_replicas_identical(
+    run_setup: tuple[Path, Path], tmp_path: Path
+) -> None:
+    data, config = run_setup
+    out = tmp_path / "ddp"
+    env = {**os.environ, "TEDI_CACHE_DIR": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node=2",
+        "--master_port=0",
+        "-m",
+        "tedi_core.cli.train",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--config",
+        str(config),
+        "--steps",
+        "3",
+        "--no-progress",
+        "--device",
+        "cpu",
+    ]
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    digests = (out / "replicas.txt").read_text().split("\n")[:2]
+    assert len(digests) == 2 and digests[0].split(": ")[1] == digests[1].split(": ")[1]
+    assert load_model(out / "model.pt").step == 3

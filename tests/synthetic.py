@@ -1,0 +1,40 @@
+"""Synthetic motion for tests that must run without the shared data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tedi_core.bvh import write_bvh
+from tedi_core.motion import Motion
+from tedi_core.rotations import euler_to_matrix
+from tedi_core.skeleton import Skeleton
+
+NAMES = ("Hips", "Leg_L", "Foot_L", "Toe_L", "Leg_R", "Foot_R", "Toe_R")
+OFFSETS = [[0, 0, 0], [10, -5, 0], [0, -40, 0], [0, -5, 8], [-10, -5, 0], [0, -40, 0], [0, -5, 8]]
+
+
+def synthetic_clip(frames: int, fps: float, seed: int) -> Motion:
+    skel = Skeleton(
+        NAMES, (-1, 0, 1, 2, 0, 4, 5), np.array(OFFSETS, dtype=np.float64), (None,) * 7, 0
+    )
+    gen = torch.Generator().manual_seed(seed)
+    t = torch.arange(frames, dtype=torch.float64) / fps
+    angles = 0.3 * torch.sin(
+        t[:, None, None] * 2 + torch.rand(1, 7, 3, generator=gen, dtype=torch.float64) * 6
+    )
+    root = torch.stack([t * 50, 90 + torch.sin(t * 4), t * 10], dim=-1)
+    return Motion(skel, euler_to_matrix(angles, "ZXY"), root, fps)
+
+
+def write_corpus(folder: Path, clips: int, fps: float, base_frames: int = 40) -> Path:
+    """`clips` BVH files (half in a subfolder) with .json labels; clip i has base + 10 i frames."""
+    (folder / "sub").mkdir(parents=True)
+    for i in range(clips):
+        path = folder / ("sub" if i % 2 else "") / f"clip_{i:02d}.bvh"
+        write_bvh(path, synthetic_clip(frames=base_frames + 10 * i, fps=fps, seed=i).to_bvh())
+        path.with_suffix(".json").write_text(json.dumps({"content": "walk", "style": f"s{i % 3}"}))
+    return folder
