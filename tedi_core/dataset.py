@@ -36,7 +36,7 @@ from tedi_core.skeleton import Skeleton, find_root_joint
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 LABEL_KEYS = ("content", "style")
 
 

@@ -52,24 +52,28 @@ class TediLoss:
         pred_f = self.normalizer.denormalize(pred.transpose(1, 2))  # (B, K, C)
         true_f = self.normalizer.denormalize(target.transpose(1, 2))
         size = self.skeleton.size()
+        p = joint_positions(pred_f, self.skeleton, root_centred=True) / size  # (B, K, J, 3)
         fk = torch.zeros((), device=pred.device)
         if self.w_fk:
-            p = joint_positions(pred_f, self.skeleton, root_centred=True) / size  # (B, K, J, 3)
-            q = joint_positions(true_f, self.skeleton, root_centred=True) / size
+            with torch.no_grad():
+                q = joint_positions(true_f, self.skeleton, root_centred=True) / size
             fk = self._distance(p, q).mean()
         foot = torch.zeros((), device=pred.device)
         if self.w_foot:
-            foot = self._foot(pred_f, true_f, size)
+            foot = self._foot(p, pred_f, true_f, size)
         total = self.w_recon * recon + self.w_fk * fk + self.w_foot * foot
         return LossTerms(total, recon, fk, foot)
 
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         return (a - b).abs() if self.kind == "l1" else (a - b).square()
 
-    def _foot(self, pred_f: Tensor, true_f: Tensor, size: float) -> Tensor:
+    def _foot(self, centred: Tensor, pred_f: Tensor, true_f: Tensor, size: float) -> Tensor:
+        """Planted feet must not move in the world: add the root's ground path back."""
         feet = list(self.skeleton.foot_joints())
         layout = FeatureLayout(self.skeleton.num_joints)
-        pos = joint_positions(pred_f, self.skeleton)[..., feet, :] / size  # (B, K, 4, 3)
+        xz = torch.cumsum(pred_f[..., layout.root_xz], dim=1) / size  # (B, K, 2)
+        ground = torch.stack([xz[..., 0], torch.zeros_like(xz[..., 0]), xz[..., 1]], dim=-1)
+        pos = centred[..., feet, :] + ground.unsqueeze(-2)  # (B, K, 4, 3) world, in sizes
         step = pos[:, 1:] - pos[:, :-1]
         speed = (step.square().sum(-1) + 1e-12).sqrt() * self.fps  # (B, K-1, 4), safe at 0
         contact = true_f[:, 1:, layout.contacts]  # (B, K-1, 4), labels of the later frame

@@ -97,7 +97,7 @@ class Skeleton:
         depth = np.zeros(self.num_joints)
         for j in range(self.num_joints):
             p = self.parents[j]
-            if p >= 0 and self._below_root(j):
+            if p >= 0 and j != self.root and self._below_root(j):
                 depth[j] = depth[p] + lengths[j]
         return float(depth.max()) or 1.0
 

@@ -131,7 +131,7 @@ def test_torchrun_with_two_processes_keeps_replicas_identical(
         "-m",
         "torch.distributed.run",
         "--nproc_per_node=2",
-        "--master_port=0",
+        "--standalone",
         "-m",
         "tedi_core.cli.train",
         "--data",

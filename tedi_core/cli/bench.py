@@ -1,0 +1,133 @@
+"""`tedi-bench`: speed benchmarks. Each benchmark is a subcommand; `model` times the denoiser.
+
+A subcommand registers itself in `build_parser` with `_add_<name>(sub)`, which sets `run` to the
+function that executes it; `main` only parses, dispatches and turns errors into exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import get_args
+
+import torch
+
+from tedi_core.bench.model import (
+    Device,
+    ModelBenchReport,
+    ModelBenchRow,
+    bench_model,
+    check_targets,
+)
+from tedi_core.checkpoint import CheckpointError, load_model
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tedi-bench", description="Speed benchmarks of TEDi.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_model(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.run(args)
+    except (CheckpointError, FileNotFoundError, ValueError) as err:
+        print(f"tedi-bench: error: {err}", file=sys.stderr)
+        return 2
+    return code
+
+
+def _add_model(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "model",
+        help="time one forward pass of the denoiser per batch size and frames-per-step",
+        description="Time forward passes of the network (eval, inference mode, the staircase "
+        "level embedding cached) on a random buffer, for each batch size and frames-per-step, "
+        "and count GFLOP per generated frame. Results on stdout, progress on stderr.",
+    )
+    p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
+    p.add_argument(
+        "--batch",
+        type=int,
+        nargs="+",
+        default=[1, 8, 32],
+        metavar="B",
+        help="batch sizes, i.e. concurrent sessions (default 1 8 32)",
+    )
+    p.add_argument(
+        "--frames-per-step",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help="frames popped per step, trained values only (default: all the model was trained for)",
+    )
+    p.add_argument("--steps", type=int, default=50, help="timed forward passes (default 50)")
+    p.add_argument("--warmup", type=int, default=5, help="untimed passes first (default 5)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--device", choices=get_args(Device), default="cpu", help="default cpu")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(run=_run_model)
+
+
+def _run_model(args: argparse.Namespace) -> int:
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be positive, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA device is available")
+    if args.checkpoint is not None and not Path(args.checkpoint).is_file():
+        raise FileNotFoundError(f"no checkpoint file at {args.checkpoint}")
+    model = load_model(args.checkpoint, device=args.device)
+    report = bench_model(
+        model,
+        batches=args.batch,
+        frames_per_step=args.frames_per_step,
+        steps=args.steps,
+        warmup=args.warmup,
+        on_row=_progress,
+    )
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        _print_table(report)
+    return 0
+
+
+def _progress(row: ModelBenchRow) -> None:
+    print(
+        f"measured batch {row.batch}, frames-per-step {row.frames_per_step}: "
+        f"{row.ms_per_step_p50:.2f} ms per step",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _print_table(report: ModelBenchReport) -> None:
+    print(
+        f"{report.parameters:,} parameters, K={report.window}, {report.gflop_per_frame:.3f} "
+        f"GFLOP per frame at s=1, {report.device}, {report.threads} threads, torch {report.torch}"
+    )
+    print(
+        f"{'batch':>5} {'s':>3} {'p50 ms':>9} {'p99 ms':>9} {'fps total':>11} {'fps/session':>12}"
+    )
+    for r in report.results:
+        print(
+            f"{r.batch:>5} {r.frames_per_step:>3} {r.ms_per_step_p50:>9.2f} "
+            f"{r.ms_per_step_p99:>9.2f} {r.frames_per_s_total:>11.1f} "
+            f"{r.frames_per_s_per_session:>12.1f}"
+        )
+    checks = check_targets(report)
+    if not checks:
+        print("targets: not checked (measure batch 1 and 8 at frames-per-step 1)")
+        return
+    parts = [
+        f"{c.target.name}: {'MET' if c.met else 'MISSED'} ({c.value:.0f} frames/s)" for c in checks
+    ]
+    verdict = "all hold" if all(c.met for c in checks) else "NOT all hold"
+    print(f"targets {verdict}: " + "; ".join(parts))

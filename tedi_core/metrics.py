@@ -1,0 +1,68 @@
+"""Motion statistics that tell a living stream from a frozen or skating one.
+
+All lengths are in skeleton sizes (Skeleton.size(), about a leg) so figures compare across
+units and skeletons; speeds are per second.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from tedi_core.contacts import ContactThresholds
+from tedi_core.motion import Motion
+
+
+def root_relative_speed(motion: Motion) -> Tensor:
+    """(N-1,) mean speed of the body joints relative to the root, sizes per second.
+
+    Zero for a character that only glides or stands still: the paper's collapse shows here.
+    """
+    skel = motion.skeleton
+    pos = motion.global_positions()[:, skel.body_joints()]  # (N, J', 3)
+    rel = pos - motion.root_positions[:, None, :]
+    return (rel[1:] - rel[:-1]).norm(dim=-1).mean(dim=-1) * motion.fps / skel.size()
+
+
+def foot_skate(motion: Motion, thresholds: ContactThresholds | None = None) -> float:
+    """Mean horizontal speed of feet while they are near the ground (sizes per second).
+
+    A foot is "near the ground" when it is within the contact height band of contacts.py; a
+    planted foot should not move, so lower is better (real data sets the reference).
+    """
+    th = thresholds or ContactThresholds()
+    skel = motion.skeleton
+    feet = list(skel.foot_joints())
+    pos = motion.global_positions()[:, feet]  # (N, 4, 3)
+    size = skel.size()
+    height = pos[..., 1]
+    rest = torch.quantile(height.double(), th.rest_percentile / 100, dim=0).clamp(
+        max=th.rest_cap * size
+    )
+    low = (height[1:] < rest.to(height) + th.height * size) & (
+        height[:-1] < rest.to(height) + th.height * size
+    )
+    speed = (pos[1:, :, [0, 2]] - pos[:-1, :, [0, 2]]).norm(dim=-1) * motion.fps / size
+    return float(speed[low].mean()) if bool(low.any()) else 0.0
+
+
+def summary(motion: Motion, window_seconds: float = 10.0) -> dict[str, object]:
+    """Sanity figures of a clip: NaN, root height range, joint speed per window, foot skate."""
+    finite = bool(
+        torch.isfinite(motion.rotations).all() and torch.isfinite(motion.root_positions).all()
+    )
+    speed = root_relative_speed(motion) if finite and motion.num_frames > 1 else torch.zeros(0)
+    per = max(1, round(window_seconds * motion.fps))
+    windows = [float(speed[i : i + per].mean()) for i in range(0, speed.numel(), per)]
+    height = motion.root_positions[:, 1]
+    return {
+        "frames": motion.num_frames,
+        "seconds": round(motion.num_frames / motion.fps, 2),
+        "finite": finite,
+        "root_height_min": float(height.min()) if finite else None,
+        "root_height_max": float(height.max()) if finite else None,
+        "joint_speed_mean": float(speed.mean()) if speed.numel() else 0.0,
+        "joint_speed_per_window": [round(w, 4) for w in windows],
+        "window_seconds": window_seconds,
+        "foot_skate": foot_skate(motion) if finite else None,
+    }

@@ -1,0 +1,207 @@
+"""The rolling motion buffer (TEDi Sec. 3.3-3.4, Algorithm 1) over a batch of streams.
+
+A stream's buffer holds K frames of normalised features; buffer position i sits at noise level
+staircase[i] (the cleanest first). One step is one forward pass for every stream in the batch:
+the network predicts x0 for the whole buffer, pinned frames (primer, guides, trajectory) are
+written over the prediction (inpainting), every frame moves down s levels with the posterior
+q(x_{l-s} | x_l, x0), the s frames that reach "clean" are popped and emitted, and s fresh
+N(0, I) frames are pushed at the top level.
+
+Symbols (paper -> code)
+    I = [f_1..f_K]    Stream.buffer (C, K), normalised features
+    M_theta(I)        TediModel.network(buffer, levels) -> x0 prediction (B, C, K)
+    Q_i, n_i          pins: clean frames at absolute stream frames, all channels or root only
+    5                 margin: pins of guides and trajectories are not written into the first
+                      `margin` positions, which are left to the model to smooth the transition
+    s                 frames_per_step
+
+Starting. A stream never emits a frame the model has not fully denoised:
+- with no primer (cold start), the buffer starts as pure noise at the top level and is
+  lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
+  staircase level; the first emitted frame is then buffer position 0;
+- with a primer of L frames, the primer's last min(L, K) frames are pinned at the first
+  positions (all channels, margin 0), the buffer warms up as above, and the primer frames are
+  then stepped out silently. The first emitted frame is the frame right after the primer: the
+  primer itself is never re-emitted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from tedi_core.checkpoint import TediModel
+from tedi_core.schedule import NoiseSchedule, staircase
+
+DEFAULT_MARGIN = 5
+
+
+@dataclass
+class Stream:
+    """One endless motion stream; all tensors are normalised features on the sampler's device."""
+
+    buffer: Tensor  # (C, K) the noisy motion buffer
+    levels: Tensor  # (K,) the current level of each buffer position
+    generator: torch.Generator  # this stream's own noise source: reproducible whatever the batch
+    head: int  # absolute stream frame at buffer position 0 (negative while the primer drains)
+    pin_values: Tensor  # (C, K) clean values pinned at buffer positions
+    pin_mask: Tensor  # (C, K) bool, which channels of which positions are pinned
+    pin_strict: Tensor  # (K,) bool, pins honoured inside the margin too (the primer)
+    pending: dict[int, tuple[Tensor, Tensor, bool]] = field(default_factory=dict)
+    # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    frames: Tensor  # (s, C) normalised clean frames popped from the buffer
+    first_frame: int  # absolute stream frame of frames[0]
+    emitted: bool  # False while warming up or draining the primer (frames are not output)
+
+
+class RollingSampler:
+    """Steps a batch of independent streams that share one model and one frames-per-step."""
+
+    def __init__(
+        self,
+        model: TediModel,
+        frames_per_step: int = 1,
+        margin: int = DEFAULT_MARGIN,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if frames_per_step not in model.config.frames_per_step:
+            raise ValueError(
+                f"frames_per_step={frames_per_step} was not trained; "
+                f"this model knows {list(model.config.frames_per_step)}"
+            )
+        self.model = model
+        self.s = frames_per_step
+        self.k = model.config.window
+        self.margin = margin
+        self.device = torch.device(device)
+        self.schedule = NoiseSchedule(self.k).to(self.device)
+        self.stairs = staircase(self.k, self.s).to(self.device)  # (K,)
+        self.channels = model.layout.channels
+        self.network = model.network.to(self.device)
+        self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
+
+    # -- starting ---------------------------------------------------------------------------
+    def start(self, seed: int, primer: Tensor | None = None) -> Stream:
+        """A new stream; `primer` (L, C) are raw (unnormalised) features of clean frames."""
+        gen = torch.Generator(device=self.device).manual_seed(seed)
+        c, k = self.channels, self.k
+        noise = torch.randn(c, k, generator=gen, device=self.device)
+        stream = Stream(
+            buffer=noise,
+            levels=torch.full((k,), k - 1, dtype=torch.long, device=self.device),
+            generator=gen,
+            head=0,
+            pin_values=torch.zeros(c, k, device=self.device),
+            pin_mask=torch.zeros(c, k, dtype=torch.bool, device=self.device),
+            pin_strict=torch.zeros(k, dtype=torch.bool, device=self.device),
+        )
+        if primer is not None:
+            if primer.ndim != 2 or primer.shape[1] != c or primer.shape[0] < 1:
+                raise ValueError(f"primer must be (L, {c}) features, got {tuple(primer.shape)}")
+            if not bool(torch.isfinite(primer).all()):
+                raise ValueError("primer holds NaN or infinite values")
+            usable = min(primer.shape[0], k) // self.s * self.s  # whole steps of s frames
+            if usable == 0:
+                raise ValueError(f"a primer needs at least {self.s} frames at {self.s} per step")
+            kept = primer[-usable:].to(self.device)
+            stream.head = -kept.shape[0]  # the primer's frames come before stream frame 0
+            values = self.model.normalizer.normalize(kept.float())
+            for i in range(kept.shape[0]):
+                self.pin(stream, stream.head + i, values[i], strict=True)
+        return stream
+
+    def warmup_steps(self, stream: Stream) -> int:
+        """Steps before the stream's first emitted frame (0 once it is streaming)."""
+        # from the top level K-1 down to the staircase's lowest level s-1, s levels a step
+        fill = 0 if bool(torch.equal(stream.levels, self.stairs)) else (self.k - self.s) // self.s
+        return fill + math.ceil(max(0, -stream.head) / self.s)
+
+    # -- pins (inpainting) ------------------------------------------------------------------
+    def pin(
+        self,
+        stream: Stream,
+        frame: int,
+        values: Tensor,
+        mask: Tensor | None = None,
+        strict: bool = False,
+    ) -> None:
+        """Pin normalised `values` (C,) at absolute stream `frame` (channels in `mask`)."""
+        full = torch.ones(self.channels, dtype=torch.bool, device=self.device)
+        m = full if mask is None else mask.to(self.device)
+        pos = frame - stream.head
+        if pos < 0:
+            raise ValueError(f"frame {frame} has already left the buffer (head {stream.head})")
+        if pos < self.k:
+            stream.pin_values[:, pos] = torch.where(
+                m, values.to(self.device), stream.pin_values[:, pos]
+            )
+            stream.pin_mask[:, pos] |= m
+            stream.pin_strict[pos] |= strict
+        else:
+            stream.pending[frame] = (values.to(self.device), m, strict)
+
+    # -- stepping ---------------------------------------------------------------------------
+    @torch.inference_mode()
+    def step(self, streams: list[Stream]) -> list[StepOutput]:
+        """One forward pass for all `streams`; each gives s frames (emitted or not)."""
+        if not streams:
+            return []
+        x = torch.stack([st.buffer for st in streams])  # (B, C, K)
+        levels = torch.stack([st.levels for st in streams])  # (B, K)
+        steady = bool(torch.all(levels == self.stairs))
+        # streaming streams share the cached staircase embedding; warm-up ones need their own
+        x0 = self.network(x, cond=self.steady_cond) if steady else self.network(x, levels)
+        x0 = self._inpaint(x0, streams)
+        target = torch.maximum(levels - self.s, self._floor(levels))  # (B, K)
+        moving = target < levels
+        noise = torch.stack(
+            [
+                torch.randn(self.channels, self.k, generator=st.generator, device=self.device)
+                for st in streams
+            ]
+        )
+        safe_target = torch.where(moving, target, levels - 1)
+        stepped = self.schedule.step(x0, x, levels, safe_target, noise)
+        x_next = torch.where(moving[:, None, :], stepped, x)
+        return [self._advance(st, x_next[b], target[b], x0[b]) for b, st in enumerate(streams)]
+
+    def _floor(self, levels: Tensor) -> Tensor:
+        """The lowest level a position may reach this step: the staircase while warming up."""
+        at_stairs = torch.all(levels == self.stairs, dim=1, keepdim=True)  # (B, 1)
+        clean = torch.full_like(levels, -1)
+        return torch.where(at_stairs, clean, self.stairs.expand_as(levels))
+
+    def _inpaint(self, x0: Tensor, streams: list[Stream]) -> Tensor:
+        positions = torch.arange(self.k, device=self.device)
+        out = []
+        for b, st in enumerate(streams):
+            allowed = (positions >= self.margin) | st.pin_strict  # (K,)
+            mask = st.pin_mask & allowed[None, :]
+            out.append(torch.where(mask, st.pin_values, x0[b]))
+        return torch.stack(out)
+
+    def _advance(self, st: Stream, x_next: Tensor, target: Tensor, x0: Tensor) -> StepOutput:
+        if not bool(torch.all(target[: self.s] == -1)):  # still warming up: nothing pops
+            st.buffer, st.levels = x_next, target
+            return StepOutput(x0[:, :0].T, st.head, emitted=False)
+        s = self.s
+        popped = x0[:, :s].T.clone()  # (s, C)
+        first = st.head
+        fresh = torch.randn(self.channels, s, generator=st.generator, device=self.device)
+        st.buffer = torch.cat([x_next[:, s:], fresh], dim=1)
+        st.levels = self.stairs.clone()
+        st.pin_values = torch.cat([st.pin_values[:, s:], torch.zeros_like(st.pin_values[:, :s])], 1)
+        st.pin_mask = torch.cat([st.pin_mask[:, s:], torch.zeros_like(st.pin_mask[:, :s])], 1)
+        st.pin_strict = torch.cat([st.pin_strict[s:], torch.zeros_like(st.pin_strict[:s])])
+        st.head += s
+        for frame in [f for f in st.pending if f - st.head < self.k]:
+            values, mask, strict = st.pending.pop(frame)
+            self.pin(st, frame, values, mask, strict)
+        return StepOutput(popped, first, emitted=first >= 0)

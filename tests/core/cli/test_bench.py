@@ -1,0 +1,135 @@
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+
+from tedi_core.cli.bench import main
+from tests.core.test_checkpoint import tiny_checkpoint
+
+REPORT_KEYS = {"gflop_per_frame", "parameters", "window", "device", "threads", "torch", "results"}
+ROW_KEYS = {
+    "batch",
+    "frames_per_step",
+    "ms_per_step_p50",
+    "ms_per_step_p99",
+    "frames_per_s_total",
+    "frames_per_s_per_session",
+    "gflop_per_frame",
+}
+FAST = ["--steps", "3", "--warmup", "1"]
+
+
+@pytest.fixture()
+def one_thread(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture()
+def checkpoint(tmp_path: Path, one_thread: None) -> str:
+    tiny_checkpoint(tmp_path / "m.pt")  # K = 16, trained for frames_per_step (1, 2)
+    return str(tmp_path / "m.pt")
+
+
+def test_json_has_exactly_the_documented_keys_and_one_row_per_pair(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["model", "--checkpoint", checkpoint, "--batch", "1", "2", "--frames-per-step", "1", "2"]
+    assert main([*argv, *FAST, "--json"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert set(report) == REPORT_KEYS
+    assert all(set(row) == ROW_KEYS for row in report["results"])
+    pairs = sorted((row["batch"], row["frames_per_step"]) for row in report["results"])
+    assert pairs == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    assert report["window"] == 16 and report["torch"] == torch.__version__
+    assert "batch 2, frames-per-step 2" in captured.err  # progress goes to stderr
+
+
+def test_json_rates_are_consistent_with_the_median(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["model", "--checkpoint", checkpoint, "--batch", "3", *FAST, "--json"]) == 0
+    for row in json.loads(capsys.readouterr().out)["results"]:
+        total = row["batch"] * row["frames_per_step"] / (row["ms_per_step_p50"] / 1e3)
+        assert row["frames_per_s_total"] == pytest.approx(total)
+        assert row["ms_per_step_p99"] >= row["ms_per_step_p50"]
+
+
+def test_threads_flag_sets_torch_threads(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["model", "--checkpoint", checkpoint, "--batch", "1", "--threads", "2", *FAST, "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["threads"] == 2
+
+
+def test_table_states_whether_the_targets_hold(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["model", "--checkpoint", checkpoint, "--batch", "1", "8", *FAST]) == 0
+    out = capsys.readouterr().out
+    assert "p50 ms" in out and "fps total" in out
+    assert "targets" in out and "one session at 60 fps" in out and "8 sessions" in out
+
+
+def test_table_without_target_rows_says_targets_were_not_checked(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["model", "--checkpoint", checkpoint, "--batch", "2", "--frames-per-step", "2", *FAST]
+    assert main(argv) == 0
+    assert "targets: not checked" in capsys.readouterr().out
+
+
+def test_an_untrained_frames_per_step_is_exit_code_2(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["model", "--checkpoint", checkpoint, "--frames-per-step", "4", *FAST]) == 2
+    captured = capsys.readouterr()
+    assert "frames-per-step [4] not trained for" in captured.err and captured.out == ""
+
+
+def test_a_missing_checkpoint_is_exit_code_2_with_a_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["model", "--checkpoint", str(tmp_path / "nope.pt")]) == 2
+    assert "no checkpoint file at" in capsys.readouterr().err
+
+
+def test_a_missing_default_model_is_exit_code_2_with_a_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr("tedi_core.checkpoint.DEFAULT_MODEL", "absent-for-this-test.pt")
+    assert main(["model"]) == 2
+    assert "bundled default model is missing" in capsys.readouterr().err
+
+
+def test_help_lists_the_model_options(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["model", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for option in (
+        "--checkpoint",
+        "--batch",
+        "--frames-per-step",
+        "--steps",
+        "--warmup",
+        "--threads",
+        "--device",
+        "--json",
+    ):
+        assert option in out
+
+
+def test_help_lists_the_model_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "model" in capsys.readouterr().out

@@ -1,0 +1,151 @@
+from __future__ import annotations
+
+from typing import Any, cast
+
+import pytest
+import torch
+from torch import Tensor, nn
+
+from tedi_core.checkpoint import TediModel
+from tedi_core.config import ModelConfig
+from tedi_core.features import FeatureLayout
+from tedi_core.normalizer import Normalizer
+from tedi_core.sampler import RollingSampler
+from tedi_core.unet import Unet1D, UnetConfig
+from tests.synthetic import synthetic_clip
+
+K = 16
+C = FeatureLayout(7).channels
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> Any:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+class ConstantDenoiser(nn.Module):
+    """Predicts the same clean buffer whatever it sees: outputs can be worked out by hand."""
+
+    def __init__(self, target: Tensor) -> None:
+        super().__init__()
+        self.target = target  # (C, K)
+
+    def embed_levels(self, levels: Tensor) -> Tensor:
+        return levels
+
+    def forward(self, x: Tensor, levels: Tensor | None = None, *, cond: Any = None) -> Tensor:
+        return self.target.expand(x.shape[0], -1, -1).clone()
+
+
+def make_model(network: nn.Module | None = None, window: int = K) -> TediModel:
+    unet = UnetConfig(
+        channels=C,
+        num_levels=window,
+        width=16,
+        multipliers=(1, 2),
+        res_blocks=1,
+        level_embed_dim=32,
+        norm_groups=4,
+    )
+    config = ModelConfig(window=window, frames_per_step=(1, 2, 4), unet=unet)
+    if network is None:
+        torch.manual_seed(0)
+        network = Unet1D(unet).eval()
+    skel = synthetic_clip(4, 30.0, 0).skeleton
+    norm = Normalizer(torch.zeros(C), torch.ones(C))
+    return TediModel(config, cast(Unet1D, network), skel, FeatureLayout(7), norm, 0, {})
+
+
+def run(sampler: RollingSampler, stream: Any, steps: int) -> list[Tensor]:
+    out = []
+    for _ in range(steps):
+        step = sampler.step([stream])[0]
+        if step.emitted:
+            out.append(step.frames)
+    return out
+
+
+@pytest.mark.parametrize("s", [1, 2, 4])
+def test_cold_start_warms_up_to_the_staircase_then_emits_from_frame_zero(s: int) -> None:
+    sampler = RollingSampler(make_model(), frames_per_step=s)
+    stream = sampler.start(seed=0)
+    warm = sampler.warmup_steps(stream)
+    assert warm == K // s - 1
+    for _ in range(warm):
+        assert not sampler.step([stream])[0].emitted
+    assert torch.equal(stream.levels, sampler.stairs)
+    first = sampler.step([stream])[0]
+    assert first.emitted and first.first_frame == 0 and first.frames.shape == (s, C)
+    assert sampler.step([stream])[0].first_frame == s
+
+
+def test_primer_frames_are_pinned_and_never_re_emitted() -> None:
+    target = torch.randn(C, K)
+    sampler = RollingSampler(make_model(ConstantDenoiser(target)))
+    primer = torch.randn(10, C)
+    stream = sampler.start(seed=0, primer=primer)
+    assert sampler.warmup_steps(stream) == K - 1 + 10
+    silent = []
+    for _ in range(K - 1 + 10):
+        step = sampler.step([stream])
+        assert not step[0].emitted
+        if step[0].frames.numel():
+            silent.append(step[0].frames)
+    torch.testing.assert_close(torch.cat(silent), primer)  # the primer went out silently, intact
+    nxt = sampler.step([stream])[0]
+    assert nxt.emitted and nxt.first_frame == 0
+    torch.testing.assert_close(nxt.frames[0], target[:, 0])  # then the model's own frames
+
+
+def test_a_stream_is_reproducible_whatever_else_is_in_the_batch() -> None:
+    sampler = RollingSampler(make_model())
+    alone = sampler.start(seed=7)
+    solo = run(sampler, alone, 30)
+    a, b = sampler.start(seed=7), sampler.start(seed=8)
+    mixed = []
+    for i in range(30):
+        batch = [a, b] if 5 <= i < 20 else [a]  # b joins and leaves between steps
+        step = sampler.step(batch)[0]
+        if step.emitted:
+            mixed.append(step.frames)
+    assert len(mixed) == len(solo) == 30 - (K - 1)
+    torch.testing.assert_close(torch.cat(mixed), torch.cat(solo), atol=1e-5, rtol=1e-5)
+
+
+def test_different_seeds_give_different_streams() -> None:
+    sampler = RollingSampler(make_model())
+    x = torch.cat(run(sampler, sampler.start(seed=1), 20))
+    y = torch.cat(run(sampler, sampler.start(seed=2), 20))
+    assert not torch.allclose(x, y)
+
+
+def test_guides_overwrite_predictions_except_inside_the_margin() -> None:
+    target = torch.zeros(C, K)
+    sampler = RollingSampler(make_model(ConstantDenoiser(target)), margin=5)
+    stream = sampler.start(seed=0)
+    run(sampler, stream, K - 1)  # warm up: head is 0 now
+    guide = torch.ones(C)
+    sampler.pin(stream, 2, guide)  # inside the margin: left to the model
+    sampler.pin(stream, 9, guide)
+    sampler.pin(stream, K + 3, guide)  # not yet in the buffer: pending
+    x0 = sampler._inpaint(target[None].clone(), [stream])[0]
+    assert torch.all(x0[:, 2] == 0) and torch.all(x0[:, 9] == 1)
+    assert (K + 3) in stream.pending
+    for _ in range(4):
+        sampler.step([stream])
+    assert (K + 3) not in stream.pending and torch.all(stream.pin_mask[:, K - 1])
+
+
+def test_untrained_frames_per_step_and_bad_primers_are_refused() -> None:
+    with pytest.raises(ValueError, match="not trained"):
+        RollingSampler(make_model(), frames_per_step=3)
+    sampler = RollingSampler(make_model())
+    with pytest.raises(ValueError, match="primer must be"):
+        sampler.start(0, torch.zeros(5, C + 1))
+    bad = torch.zeros(5, C)
+    bad[2, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        sampler.start(0, bad)
