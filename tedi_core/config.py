@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from tedi_core.denoiser import TARGETS, Target
 from tedi_core.unet import UnetConfig
 
 LossKind = Literal["l1", "l2"]
@@ -29,6 +30,7 @@ class ModelConfig:
     fps: float = 30.0  # frame rate the model is trained and streams at
     frames_per_step: tuple[int, ...] = (1, 2, 4)  # s: frames popped per forward pass, trained for
     unet: UnetConfig = field(default_factory=UnetConfig)
+    target: Target = "skip"  # what the network outputs: "x0" (paper) or "skip" (denoiser.py)
 
     def __post_init__(self) -> None:
         if self.window < 8:
@@ -38,6 +40,8 @@ class ModelConfig:
         for s in self.frames_per_step:
             if self.window % s:
                 raise ValueError(f"window {self.window} is not a multiple of frames_per_step {s}")
+        if self.target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
         if self.unet.num_levels != self.window:
             raise ValueError(f"unet.num_levels ({self.unet.num_levels}) must equal window")
         if self.window % self.unet.frames_multiple:
@@ -52,6 +56,7 @@ class ModelConfig:
             "fps": self.fps,
             "frames_per_step": list(self.frames_per_step),
             "unet": self.unet.to_dict(),
+            "target": self.target,
         }
 
     @classmethod
@@ -61,6 +66,7 @@ class ModelConfig:
             fps=float(data["fps"]),
             frames_per_step=tuple(int(s) for s in data["frames_per_step"]),
             unet=UnetConfig.from_dict(data["unet"]),
+            target=data.get("target", "x0"),
         )
 
 
@@ -68,8 +74,8 @@ class ModelConfig:
 class TrainConfig:
     steps: int = 20_000  # optimiser steps in total (a resumed run continues up to this)
     batch_size: int = 32  # windows per step (per process under torchrun)
-    lr: float = 2e-4  # AdamW peak learning rate
-    warmup_steps: int = 500  # linear warm-up, then cosine decay to lr_min_ratio * lr
+    lr: float = 1e-3  # AdamW peak learning rate
+    warmup_steps: int = 300  # linear warm-up, then cosine decay to lr_min_ratio * lr
     lr_min_ratio: float = 0.1  # final learning rate as a fraction of lr
     weight_decay: float = 0.01  # AdamW weight decay
     grad_clip: float = 1.0  # max global gradient norm

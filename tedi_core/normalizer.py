@@ -7,8 +7,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-# Channels whose spread is below this are constant in the data (a static joint); they are
-# centred but not scaled, so noise on them is not blown up.
+# The smallest std a channel is divided by. A channel that barely moves in the data (a hinge
+# joint's off-axis rotation components, a static joint) would otherwise be blown up to values
+# of 100 or more by the division and drown every other channel in the network's input.
 MIN_STD = 1e-4
 
 
@@ -18,14 +19,17 @@ class Normalizer:
     std: Tensor  # (C,)
 
     @classmethod
-    def fit(cls, features: list[Tensor]) -> Normalizer:
-        """Mean and std over every frame of every (N_i, C) clip."""
+    def fit(cls, features: list[Tensor], min_std: float | Tensor = MIN_STD) -> Normalizer:
+        """Mean and std over every frame of every (N_i, C) clip, std floored at `min_std`.
+
+        `min_std` is a float or a (C,) tensor of per-channel floors.
+        """
         if not features:
             raise ValueError("cannot fit a normaliser on no data")
         allf = torch.cat([f.double() for f in features], dim=0)
         mean = allf.mean(dim=0)
         std = allf.std(dim=0, unbiased=False)
-        std = torch.where(std < MIN_STD, torch.ones_like(std), std)
+        std = torch.maximum(std, torch.as_tensor(min_std, dtype=std.dtype).expand_as(std))
         return cls(mean.float(), std.float())
 
     def normalize(self, x: Tensor) -> Tensor:

@@ -34,6 +34,7 @@ import torch
 from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
+from tedi_core.denoiser import Denoiser
 from tedi_core.schedule import NoiseSchedule, staircase
 
 DEFAULT_MARGIN = 5
@@ -86,6 +87,7 @@ class RollingSampler:
         self.channels = model.layout.channels
         self.network = model.network.to(self.device)
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
+        self.denoiser = Denoiser(self.network, self.schedule, model.config.target)
 
     # -- starting ---------------------------------------------------------------------------
     def start(self, seed: int, primer: Tensor | None = None) -> Stream:
@@ -157,7 +159,10 @@ class RollingSampler:
         levels = torch.stack([st.levels for st in streams])  # (B, K)
         steady = bool(torch.all(levels == self.stairs))
         # streaming streams share the cached staircase embedding; warm-up ones need their own
-        x0 = self.network(x, cond=self.steady_cond) if steady else self.network(x, levels)
+        if steady:
+            x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
+        else:
+            x0 = self.denoiser(x, levels)
         x0 = self._inpaint(x0, streams)
         target = torch.maximum(levels - self.s, self._floor(levels))  # (B, K)
         moving = target < levels

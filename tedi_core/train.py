@@ -26,10 +26,11 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm import tqdm
 
-from tedi_core.augment import Mirror, augment_batch
+from tedi_core.augment import Mirror, augment_batch, turn
 from tedi_core.checkpoint import model_payload, read_checkpoint, save_checkpoint
 from tedi_core.config import ModelConfig, TrainConfig
 from tedi_core.dataset import Corpus, WindowDataset
+from tedi_core.denoiser import Denoiser
 from tedi_core.distributed import DistInfo
 from tedi_core.features import FeatureLayout
 from tedi_core.losses import LossTerms, TediLoss
@@ -39,6 +40,8 @@ from tedi_core.schedule import NoiseSchedule, staircase
 from tedi_core.unet import Unet1D
 
 log = logging.getLogger(__name__)
+
+ROTATION_MIN_STD = 0.05  # std floor of 6D rotation (and contact) channels, which lie in [-1, 1]
 
 CSV_FIELDS = (
     "step",
@@ -133,11 +136,11 @@ class Trainer:
         self.val_clips = [corpus.features[i] for i in val_ids if corpus.features[i].shape[0] >= k]
         if not self.train_clips:
             raise ValueError(f"no training clip is at least {k} frames long")
-        self.normalizer = Normalizer.fit(self.train_clips)
         skel = corpus.skeleton
         self.layout = FeatureLayout.for_skeleton(skel)
         self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
         self.top_joints = [j for j, p in enumerate(skel.parents) if p < 0]
+        self.normalizer = self._fit_normalizer()
         self.schedule = NoiseSchedule(k).to(device)
         self.loss = TediLoss(
             skel,
@@ -151,12 +154,37 @@ class Trainer:
         torch.manual_seed(train_cfg.seed)
         self.network = Unet1D(model_cfg.unet).to(device)
         self.ema = Ema(self.network, train_cfg.ema_decay)
+        self.target = model_cfg.target
         self.optimizer = torch.optim.AdamW(
             self.network.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
         )
         self.step = 0
         self.generator = torch.Generator().manual_seed(train_cfg.seed * 1000 + dist.rank)
         self.fingerprint = data_fingerprint(corpus, train_cfg.val_fraction)
+
+    def _fit_normalizer(self) -> Normalizer:
+        """Statistics of the data as the network sees it: mirrored and turned copies included.
+
+        Floors keep nearly constant channels from being blown up: rotation and contact
+        channels live in [-1, 1], root channels are lengths (floored at 0.1% of the body).
+        """
+        clips = list(self.train_clips)
+        gen = torch.Generator().manual_seed(self.cfg.seed)
+        if self.cfg.mirror:
+            clips += [self.mirror(c) for c in self.train_clips]
+        if self.cfg.turn:
+            clips = [
+                turn(
+                    c,
+                    torch.rand((), generator=gen, dtype=torch.float64) * 2 * torch.pi,
+                    self.top_joints,
+                )
+                for c in clips
+            ]
+        floor = torch.full((self.layout.channels,), ROTATION_MIN_STD)
+        floor[self.layout.root] = 1e-3 * self.corpus.skeleton.size()
+        floor[self.layout.contacts] = ROTATION_MIN_STD
+        return Normalizer.fit(clips, floor)
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self, resume: bool = False) -> None:
@@ -212,7 +240,7 @@ class Trainer:
         ).to(self.device)
         noise = torch.randn(x0.shape, generator=self.generator).to(self.device)
         x_t = self.schedule.q_sample(x0, levels, noise)
-        terms = self.loss(trained(x_t, levels), x0)
+        terms = self.loss(Denoiser(trained, self.schedule, self.target)(x_t, levels), x0)
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(self.network.parameters(), cfg.grad_clip)
@@ -269,7 +297,8 @@ class Trainer:
                 len(chunk), self.model_cfg, self.cfg.p_random, False, gen
             ).to(self.device)
             noise = torch.randn(x0.shape, generator=gen).to(self.device)
-            terms = self.loss(network(self.schedule.q_sample(x0, levels, noise), levels), x0)
+            x_t = self.schedule.q_sample(x0, levels, noise)
+            terms = self.loss(Denoiser(network, self.schedule, self.target)(x_t, levels), x0)
             for k, v in terms.as_floats().items():
                 totals[k] = totals.get(k, 0.0) + v * len(chunk) / count
         return {("val_loss" if k == "total" else f"val_{k}"): v for k, v in totals.items()}

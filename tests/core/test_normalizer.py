@@ -16,12 +16,13 @@ def test_normalize_then_denormalize_is_the_identity() -> None:
     torch.testing.assert_close(z.std(0, unbiased=False), torch.ones(7), atol=1e-4, rtol=0)
 
 
-def test_constant_channels_are_centred_not_scaled() -> None:
-    clip = torch.randn(20, 3)
-    clip[:, 1] = 5.0
-    norm = Normalizer.fit([clip])
-    assert float(norm.std[1]) == 1.0
-    assert torch.all(norm.normalize(clip)[:, 1] == 0)
+def test_nearly_constant_channels_are_not_blown_up() -> None:
+    clip = torch.randn(200, 3)
+    clip[:, 1] = 5.0 + 1e-6 * torch.randn(200)
+    norm = Normalizer.fit([clip], min_std=torch.tensor([1e-4, 0.05, 1e-4]))
+    assert float(norm.std[1]) == pytest.approx(0.05)
+    assert float(norm.normalize(clip)[:, 1].abs().max()) < 1e-3
+    assert float(norm.std[0]) == pytest.approx(float(clip[:, 0].std(unbiased=False)), rel=1e-4)
 
 
 def test_dict_round_trip_and_validation() -> None:

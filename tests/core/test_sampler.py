@@ -50,7 +50,7 @@ def make_model(network: nn.Module | None = None, window: int = K) -> TediModel:
         level_embed_dim=32,
         norm_groups=4,
     )
-    config = ModelConfig(window=window, frames_per_step=(1, 2, 4), unet=unet)
+    config = ModelConfig(window=window, frames_per_step=(1, 2, 4), unet=unet, target="x0")
     if network is None:
         torch.manual_seed(0)
         network = Unet1D(unet).eval()

@@ -1,0 +1,31 @@
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import Tensor, nn
+
+from tedi_core.denoiser import Denoiser
+from tedi_core.schedule import NoiseSchedule
+
+
+class Zero(nn.Module):
+    def forward(self, x: Tensor, levels: Tensor | None = None, *, cond: object = None) -> Tensor:
+        return torch.zeros_like(x)
+
+
+def test_skip_target_passes_a_nearly_clean_frame_through() -> None:
+    schedule = NoiseSchedule(16)
+    x = torch.randn(2, 5, 16)
+    levels = torch.arange(16).expand(2, 16)
+    x0 = Denoiser(Zero(), schedule, "skip")(x, levels)
+    abar = schedule.alphas_cumprod
+    torch.testing.assert_close(x0[..., 0], abar[0] * x[..., 0])
+    torch.testing.assert_close(x0[..., 15], abar[15] * x[..., 15])
+    assert float(abar[0]) > 0.99 and float(abar[15]) < 0.01
+
+
+def test_x0_target_is_the_network_output() -> None:
+    x = torch.randn(1, 3, 8)
+    assert torch.all(Denoiser(Zero(), NoiseSchedule(8), "x0")(x, torch.zeros(1, 8).long()) == 0)
+    with pytest.raises(ValueError, match="target"):
+        Denoiser(Zero(), NoiseSchedule(8), "eps")  # type: ignore[arg-type]
