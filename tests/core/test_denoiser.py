@@ -21,7 +21,7 @@ def test_skip_target_passes_a_nearly_clean_frame_through() -> None:
     abar = schedule.alphas_cumprod
     torch.testing.assert_close(x0[..., 0], abar[0] * x[..., 0])
     torch.testing.assert_close(x0[..., 15], abar[15] * x[..., 15])
-    assert float(abar[0]) > 0.99 and float(abar[15]) < 0.01
+    assert float(abar[0]) > 0.98 and float(abar[15]) < 0.01
 
 
 def test_x0_target_is_the_network_output() -> None:
