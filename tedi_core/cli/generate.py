@@ -14,6 +14,7 @@ from tedi_core.checkpoint import CheckpointError, load_model
 from tedi_core.generate import generate_motion
 from tedi_core.metrics import summary
 from tedi_core.primer import primer_from_bvh
+from tedi_core.render import filmstrip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="frames popped per forward pass, as trained (default 1)",
     )
+    parser.add_argument("--filmstrip", metavar="PNG", help="also draw the motion as a filmstrip")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser
 
@@ -51,6 +53,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 model, frames, args.seed, primer, args.frames_per_step, on_step=bar.update
             )
         write_bvh(args.out, motion.to_bvh())
+        if args.filmstrip:
+            filmstrip(
+                motion,
+                args.filmstrip,
+                panels=12,
+                rows=2,
+                title=f"{args.primer or 'cold start'}, seed {args.seed}",
+            )
     except (BvhError, CheckpointError, FileNotFoundError, ValueError) as err:
         print(f"tedi-generate: error: {err}", file=sys.stderr)
         return 2

@@ -25,12 +25,20 @@ def test_generate_writes_a_bvh_of_the_model_skeleton(
 ) -> None:
     tiny_checkpoint(tmp_path / "m.pt")
     out = tmp_path / "gen.bvh"
-    assert (
-        main(
-            ["--checkpoint", str(tmp_path / "m.pt"), "--seconds", "2", "--out", str(out), "--json"]
-        )
-        == 0
-    )
+    png = tmp_path / "strip.png"
+    args = [
+        "--checkpoint",
+        str(tmp_path / "m.pt"),
+        "--seconds",
+        "2",
+        "--out",
+        str(out),
+        "--json",
+        "--filmstrip",
+        str(png),
+    ]
+    assert main(args) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
     figures = json.loads(capsys.readouterr().out)
     assert figures["frames"] == 60 and figures["finite"] is True
     bvh = read_bvh(out)
