@@ -24,6 +24,20 @@ def root_relative_speed(motion: Motion) -> Tensor:
     return (rel[1:] - rel[:-1]).norm(dim=-1).mean(dim=-1) * motion.fps / skel.size()
 
 
+def window_variance(motion: Motion, window: int = 60) -> Tensor:
+    """(W,) variance over time of root-relative body joint positions in each `window` frames.
+
+    The paper's collapse measure, taken relative to the joint that carries the root motion and
+    without the static joints above it, in squared skeleton sizes (mean over joints and axes).
+    """
+    skel = motion.skeleton
+    body = [j for j in skel.body_joints() if j != skel.root]
+    rel = (motion.global_positions()[:, body] - motion.root_positions[:, None, :]) / skel.size()
+    n = (rel.shape[0] // window) * window
+    chunks = rel[:n].reshape(-1, window, len(body), 3)  # (W, window, J', 3)
+    return chunks.var(dim=1, unbiased=False).mean(dim=(1, 2))
+
+
 def foot_skate(motion: Motion, thresholds: ContactThresholds | None = None) -> float:
     """Mean horizontal speed of feet while they are near the ground (sizes per second).
 

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import torch
 
-from tedi_core.metrics import foot_skate, root_relative_speed, summary
+from tedi_core.metrics import foot_skate, root_relative_speed, summary, window_variance
 from tedi_core.motion import Motion
 from tests.synthetic import synthetic_clip
 
@@ -17,6 +17,9 @@ def test_a_frozen_pose_has_zero_joint_speed_even_when_gliding() -> None:
     )  # the root still glides forward
     assert float(root_relative_speed(moving).mean()) > 0.01
     assert float(root_relative_speed(frozen).abs().max()) < 1e-9
+    assert window_variance(moving, 20).shape == (3,)
+    assert float(window_variance(moving, 20).min()) > 0
+    assert float(window_variance(frozen, 20).abs().max()) < 1e-12
 
 
 def test_sliding_feet_skate_more_than_planted_ones() -> None:
