@@ -5,8 +5,9 @@ mean root-relative joint speed and the 60-frame window variance of root-relative
 positions (tedi_core.metrics), each as a ratio to the real data's median, plus foot skate.
 A frozen character reads near 0 on both ratios, however smoothly its root glides.
 
-    python bench/stability.py --checkpoint runs/default/model.pt --data ../shared/data/bandai-namco \
-        --frames 9000 --json docs/figures/stability.json --filmstrips docs/figures
+    python bench/stability.py --checkpoint runs/default/model.pt \
+        --data ../shared/data/bandai-namco --frames 9000 \
+        --json docs/figures/stability.json --filmstrips docs/figures
 """
 
 from __future__ import annotations
