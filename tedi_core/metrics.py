@@ -38,26 +38,30 @@ def window_variance(motion: Motion, window: int = 60) -> Tensor:
     return chunks.var(dim=1, unbiased=False).mean(dim=(1, 2))
 
 
-def foot_skate(motion: Motion, thresholds: ContactThresholds | None = None) -> float:
-    """Mean horizontal speed of feet while they are near the ground (sizes per second).
+SKATE_HEIGHT = 0.03  # a foot within this many sizes of its resting height is on the ground
+SKATE_SPEED = 0.2  # sizes per second (about 20 cm/s): faster than this on the ground is a slide
 
-    A foot is "near the ground" when it is within the contact height band of contacts.py; a
-    planted foot should not move, so lower is better (real data sets the reference).
+
+def foot_skate(motion: Motion, thresholds: ContactThresholds | None = None) -> float:
+    """Skating ratio: the fraction of on-ground foot frames where the foot slides.
+
+    A foot joint (heel or toe) is on the ground on a frame when it is within SKATE_HEIGHT
+    sizes of its resting height (contacts.py's robust low percentile) on that frame and the
+    next; it slides when its horizontal speed exceeds SKATE_SPEED sizes per second. Real
+    capture sets the reference (lower is better).
     """
     th = thresholds or ContactThresholds()
     skel = motion.skeleton
-    feet = list(skel.foot_joints())
-    pos = motion.global_positions()[:, feet]  # (N, 4, 3)
+    pos = motion.global_positions()[:, list(skel.foot_joints())]  # (N, 4, 3)
     size = skel.size()
-    height = pos[..., 1]
-    rest = torch.quantile(height.double(), th.rest_percentile / 100, dim=0).clamp(
-        max=th.rest_cap * size
-    )
-    low = (height[1:] < rest.to(height) + th.height * size) & (
-        height[:-1] < rest.to(height) + th.height * size
-    )
+    height = pos[..., 1].double()
+    rest = torch.quantile(height, th.rest_percentile / 100, dim=0).clamp(max=th.rest_cap * size)
+    near = height < rest + SKATE_HEIGHT * size
+    ground = near[1:] & near[:-1]  # (N-1, 4)
     speed = (pos[1:, :, [0, 2]] - pos[:-1, :, [0, 2]]).norm(dim=-1) * motion.fps / size
-    return float(speed[low].mean()) if bool(low.any()) else 0.0
+    if not bool(ground.any()):
+        return 0.0
+    return float((speed[ground] > SKATE_SPEED).double().mean())
 
 
 def summary(motion: Motion, window_seconds: float = 10.0) -> dict[str, object]:
