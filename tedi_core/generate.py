@@ -1,18 +1,20 @@
 """Offline generation: run one stream for N frames and decode it to motion.
 
 The streaming server does the same stepping for many sessions at once; this is the single
-stream, as-fast-as-possible path used by `tedi-generate` and the evaluation.
+stream, as-fast-as-possible path used by `tedi-generate` and the evaluation. Guides and a
+trajectory (guidance.py) are scheduled on the stream before its first step.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.features import decode_motion
+from tedi_core.guidance import Controller, Guide, Trajectory
 from tedi_core.motion import Motion
 from tedi_core.primer import Primer
 from tedi_core.sampler import RollingSampler
@@ -25,10 +27,21 @@ def generate_features(
     primer: Primer | None = None,
     frames_per_step: int = 1,
     on_step: Callable[[int], None] | None = None,
+    *,
+    guides: Sequence[Guide] = (),
+    trajectory: Trajectory | None = None,
 ) -> Tensor:
-    """(frames, C) raw features of the first `frames` emitted frames of one stream."""
+    """(frames, C) raw features of the first `frames` emitted frames of one stream.
+
+    Raises guidance.ScheduleError when a guide or the trajectory cannot be honoured.
+    """
     sampler = RollingSampler(model, frames_per_step)
     stream = sampler.start(seed, None if primer is None else primer.features)
+    controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
+    for guide in guides:
+        controller.schedule_guide(guide)
+    if trajectory is not None:
+        controller.set_trajectory(trajectory)
     out: list[Tensor] = []
     emitted = 0
     while emitted < frames:
@@ -42,6 +55,12 @@ def generate_features(
     return model.normalizer.denormalize(normalised)
 
 
+def decode_generated(model: TediModel, features: Tensor, primer: Primer | None = None) -> Motion:
+    """Generated (N, C) features as a Motion, continuing from the primer's root position."""
+    origin = None if primer is None else primer.end_xz.double()
+    return decode_motion(features.double(), model.skeleton, model.config.fps, origin)
+
+
 def generate_motion(
     model: TediModel,
     frames: int,
@@ -49,8 +68,12 @@ def generate_motion(
     primer: Primer | None = None,
     frames_per_step: int = 1,
     on_step: Callable[[int], None] | None = None,
+    *,
+    guides: Sequence[Guide] = (),
+    trajectory: Trajectory | None = None,
 ) -> Motion:
     """The generated frames as a Motion, continuing from the primer's root position."""
-    feats = generate_features(model, frames, seed, primer, frames_per_step, on_step)
-    origin = None if primer is None else primer.end_xz.double()
-    return decode_motion(feats.double(), model.skeleton, model.config.fps, origin)
+    feats = generate_features(
+        model, frames, seed, primer, frames_per_step, on_step, guides=guides, trajectory=trajectory
+    )
+    return decode_generated(model, feats, primer)

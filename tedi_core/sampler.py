@@ -126,6 +126,7 @@ class RollingSampler:
         return fill + math.ceil(max(0, -stream.head) / self.s)
 
     # -- pins (inpainting) ------------------------------------------------------------------
+    @torch.inference_mode()  # stream state is made inside step()'s inference mode
     def pin(
         self,
         stream: Stream,

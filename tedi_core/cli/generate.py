@@ -1,4 +1,9 @@
-"""`tedi-generate`: write a generated motion to BVH, from a primer or from a cold start."""
+"""`tedi-generate`: write a generated motion to BVH or NPZ, from a primer or from a cold start.
+
+Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) steer the stream
+(guidance.py). A `.npz` output holds `features` (N, C) raw, `root_positions` (N, 3),
+`rotations_quat` (N, J, 4) local rotations as w, x, y, z, `fps` and `joint_names` (J,).
+"""
 
 from __future__ import annotations
 
@@ -6,34 +11,56 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
+import numpy as np
+from torch import Tensor
 from tqdm import tqdm
 
 from tedi_core.bvh import BvhError, read_bvh, write_bvh
-from tedi_core.checkpoint import CheckpointError, load_model
-from tedi_core.generate import generate_motion
+from tedi_core.checkpoint import CheckpointError, TediModel, load_model
+from tedi_core.generate import decode_generated, generate_features
+from tedi_core.guidance import Guide, Trajectory, trajectory_from_json
 from tedi_core.metrics import summary
+from tedi_core.motion import Motion
 from tedi_core.primer import primer_from_bvh
 from tedi_core.render import filmstrip
+from tedi_core.rotations import matrix_to_quat
+
+DEFAULT_SECONDS = 20.0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tedi-generate",
-        description="Generate an endless-style motion of --seconds with the rolling TEDi buffer "
-        "and write it as BVH. Prints sanity figures (NaN, root height, joint speed per window, "
-        "foot skate).",
+        description="Generate an endless-style motion with the rolling TEDi buffer and write it "
+        "as BVH (or NPZ when --out ends with .npz). Prints sanity figures (NaN, root height, "
+        "joint speed per window, foot skate).",
     )
-    parser.add_argument("--out", required=True, help="BVH file to write")
+    parser.add_argument("--out", required=True, help="BVH file to write, or .npz for arrays")
     parser.add_argument("--checkpoint", help="model checkpoint (default: the bundled model)")
     parser.add_argument("--primer", help="BVH clip of the model's skeleton to continue from")
-    parser.add_argument("--seconds", type=float, default=20.0, help="length (default 20)")
+    length = parser.add_mutually_exclusive_group()
+    length.add_argument("--seconds", type=float, help=f"length (default {DEFAULT_SECONDS:g})")
+    length.add_argument("--frames", type=int, help="length in frames, instead of --seconds")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     parser.add_argument(
         "--frames-per-step",
         type=int,
         default=1,
         help="frames popped per forward pass, as trained (default 1)",
+    )
+    parser.add_argument(
+        "--guide",
+        action="append",
+        default=[],
+        metavar="FILE.bvh@FRAME",
+        help="a clip of the model's skeleton to perform from output frame FRAME (repeatable)",
+    )
+    parser.add_argument(
+        "--trajectory",
+        metavar="FILE.json",
+        help='root path to follow: {"start": n, "xz": [[x, z], ...], "height": [...]}',
     )
     parser.add_argument("--filmstrip", metavar="PNG", help="also draw the motion as a filmstrip")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -44,15 +71,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         model = load_model(args.checkpoint)
+        fps = model.config.fps
         primer = None
         if args.primer:
-            primer = primer_from_bvh(read_bvh(args.primer), model.skeleton, model.config.fps)
-        frames = max(1, round(args.seconds * model.config.fps))
+            primer = primer_from_bvh(read_bvh(args.primer), model.skeleton, fps)
+        frames = output_frames(args.frames, args.seconds, fps)
+        guides = [load_guide(spec, model) for spec in args.guide]
+        trajectory = load_trajectory(args.trajectory) if args.trajectory else None
         with tqdm(total=frames, desc="generating", unit="frame", file=sys.stderr) as bar:
-            motion = generate_motion(
-                model, frames, args.seed, primer, args.frames_per_step, on_step=bar.update
+            features = generate_features(
+                model,
+                frames,
+                args.seed,
+                primer,
+                args.frames_per_step,
+                on_step=bar.update,
+                guides=guides,
+                trajectory=trajectory,
             )
-        write_bvh(args.out, motion.to_bvh())
+        motion = decode_generated(model, features, primer)
+        if args.out.endswith(".npz"):
+            write_npz(args.out, features, motion)
+        else:
+            write_bvh(args.out, motion.to_bvh())
         if args.filmstrip:
             filmstrip(
                 motion,
@@ -71,6 +112,45 @@ def main(argv: Sequence[str] | None = None) -> int:
         for key, value in figures.items():
             print(f"{key}: {value}")
     return 0
+
+
+def output_frames(frames: int | None, seconds: float | None, fps: float) -> int:
+    if frames is None:
+        return max(1, round((DEFAULT_SECONDS if seconds is None else seconds) * fps))
+    if frames < 1:
+        raise ValueError(f"--frames must be at least 1, got {frames}")
+    return frames
+
+
+def load_guide(spec: str, model: TediModel) -> Guide:
+    """`FILE.bvh@FRAME` -> the clip's features as a Guide starting at output frame FRAME."""
+    path, sep, frame = spec.rpartition("@")
+    if not sep or not path or not frame.lstrip("-").isdigit():
+        raise ValueError(f"--guide {spec!r}: expected FILE.bvh@FRAME, FRAME an integer")
+    try:
+        clip = primer_from_bvh(read_bvh(path), model.skeleton, model.config.fps)
+    except ValueError as err:  # BvhError is a ValueError too
+        raise ValueError(f"--guide {path}: {err}") from err
+    return Guide(clip.features, int(frame))
+
+
+def load_trajectory(path: str) -> Trajectory:
+    try:
+        data = json.loads(Path(path).read_text())
+        return trajectory_from_json(data)
+    except ValueError as err:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"--trajectory {path}: {err}") from err
+
+
+def write_npz(path: str, features: Tensor, motion: Motion) -> None:
+    np.savez(
+        path,
+        features=features.float().numpy(),
+        root_positions=motion.root_positions.numpy(),
+        rotations_quat=matrix_to_quat(motion.rotations).numpy(),
+        fps=np.float64(motion.fps),
+        joint_names=np.array(motion.skeleton.names),
+    )
 
 
 if __name__ == "__main__":

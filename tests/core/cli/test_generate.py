@@ -1,8 +1,10 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -82,3 +84,81 @@ def test_a_primer_of_another_skeleton_is_a_clear_error(
     ]
     assert main(args) == 2
     assert "not the model's" in capsys.readouterr().err
+
+
+def run_npz(tmp_path: Path, name: str, *extra: str) -> dict[str, np.ndarray]:
+    out = tmp_path / f"{name}.npz"
+    args = ["--checkpoint", str(tmp_path / "m.pt"), "--frames", "40", "--out", str(out)]
+    assert main([*args, *extra]) == 0
+    with np.load(out) as data:
+        return dict(data)
+
+
+def test_npz_output_holds_features_root_path_and_quaternions(tmp_path: Path) -> None:
+    tiny_checkpoint(tmp_path / "m.pt")
+    data = run_npz(tmp_path, "gen")
+    skel = synthetic_clip(4, 30.0, 0).skeleton
+    assert data["features"].shape == (40, 49) and data["root_positions"].shape == (40, 3)
+    assert data["rotations_quat"].shape == (40, 7, 4) and float(data["fps"]) == 30.0
+    assert tuple(data["joint_names"]) == skel.names
+    np.testing.assert_allclose(np.linalg.norm(data["rotations_quat"], axis=-1), 1, atol=1e-6)
+    assert np.all(data["rotations_quat"][..., 0] >= 0)  # w first, w >= 0
+    xz = np.cumsum(data["features"][:, :2], axis=0)  # decoded from the world origin
+    np.testing.assert_allclose(data["root_positions"][:, [0, 2]], xz, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(data["root_positions"][:, 1], data["features"][:, 2], rtol=1e-6)
+
+
+def test_guide_and_trajectory_change_only_frames_sharing_the_buffer_with_them(
+    tmp_path: Path,
+) -> None:
+    # the tiny model is untrained, so the test shows the guide and the trajectory reached the
+    # stream: frames popped before their first frame entered the buffer (K = 16) are untouched
+    tiny_checkpoint(tmp_path / "m.pt")
+    write_bvh(tmp_path / "guide.bvh", synthetic_clip(10, 30.0, 2).to_bvh())
+    traj = {"start": 24, "xz": [[i * 2.0, 0.0] for i in range(10)], "height": [90.0] * 10}
+    (tmp_path / "path.json").write_text(json.dumps(traj))
+    plain = run_npz(tmp_path, "plain")["features"]
+    guided = run_npz(tmp_path, "guided", "--guide", f"{tmp_path / 'guide.bvh'}@20")["features"]
+    steered = run_npz(tmp_path, "steered", "--trajectory", str(tmp_path / "path.json"))
+    for out, start in [(guided, 20), (steered["features"], 24)]:
+        untouched = start - 16 + 2
+        np.testing.assert_array_equal(out[:untouched], plain[:untouched])
+        assert not np.allclose(out[untouched:], plain[untouched:])
+
+
+def test_frames_and_seconds_are_exclusive(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["--frames", "10", "--seconds", "1", "--out", str(tmp_path / "x.bvh")])
+    assert e.value.code == 2
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--guide", "no-frame.bvh"], "expected FILE.bvh@FRAME"),
+        (["--guide", "{guide}@x"], "expected FILE.bvh@FRAME"),
+        (["--guide", "{guide}@3"], "too late.*earliest start is 5"),
+        (["--guide", "{guide}@10", "--guide", "{guide}@15"], "overlaps.*frames 15..19"),
+        (["--trajectory", "{bad_json}"], "--trajectory .*bad.json"),
+        (["--trajectory", "{late_path}"], "too late.*earliest start is 5"),
+        (["--frames", "0"], "at least 1"),
+    ],
+)
+def test_bad_guides_and_trajectories_are_clear_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    tiny_checkpoint(tmp_path / "m.pt")
+    files = {
+        "guide": tmp_path / "guide.bvh",
+        "bad_json": tmp_path / "bad.json",
+        "late_path": tmp_path / "late.json",
+    }
+    write_bvh(files["guide"], synthetic_clip(10, 30.0, 2).to_bvh())
+    files["bad_json"].write_text("{not json")
+    files["late_path"].write_text(json.dumps({"start": 2, "xz": [[0, 0], [1, 0]]}))
+    extra = [e.format(**files) for e in extra]
+    args = ["--checkpoint", str(tmp_path / "m.pt"), "--frames", "30"]
+    assert main([*args, "--out", str(tmp_path / "x.npz"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert re.search(f"tedi-generate: error: .*{message}", err), err
+    assert not (tmp_path / "x.npz").exists()
