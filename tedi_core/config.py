@@ -31,6 +31,7 @@ class ModelConfig:
     frames_per_step: tuple[int, ...] = (1, 2, 4)  # s: frames popped per forward pass, trained for
     unet: UnetConfig = field(default_factory=UnetConfig)
     target: Target = "skip"  # what the network outputs: "x0" (paper) or "skip" (denoiser.py)
+    skip_power: float = 100.0  # with target "skip": x0 = abar**skip_power * x + F
 
     def __post_init__(self) -> None:
         if self.window < 8:
@@ -57,6 +58,7 @@ class ModelConfig:
             "frames_per_step": list(self.frames_per_step),
             "unet": self.unet.to_dict(),
             "target": self.target,
+            "skip_power": self.skip_power,
         }
 
     @classmethod
@@ -67,6 +69,7 @@ class ModelConfig:
             frames_per_step=tuple(int(s) for s in data["frames_per_step"]),
             unet=UnetConfig.from_dict(data["unet"]),
             target=data.get("target", "x0"),
+            skip_power=float(data.get("skip_power", 100.0)),
         )
 
 

@@ -87,7 +87,9 @@ class RollingSampler:
         self.channels = model.layout.channels
         self.network = model.network.to(self.device)
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
-        self.denoiser = Denoiser(self.network, self.schedule, model.config.target)
+        self.denoiser = Denoiser(
+            self.network, self.schedule, model.config.target, model.config.skip_power
+        )
 
     # -- starting ---------------------------------------------------------------------------
     def start(self, seed: int, primer: Tensor | None = None) -> Stream:

@@ -240,7 +240,10 @@ class Trainer:
         ).to(self.device)
         noise = torch.randn(x0.shape, generator=self.generator).to(self.device)
         x_t = self.schedule.q_sample(x0, levels, noise)
-        terms = self.loss(Denoiser(trained, self.schedule, self.target)(x_t, levels), x0)
+        terms = self.loss(
+            Denoiser(trained, self.schedule, self.target, self.model_cfg.skip_power)(x_t, levels),
+            x0,
+        )
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(self.network.parameters(), cfg.grad_clip)
@@ -298,7 +301,12 @@ class Trainer:
             ).to(self.device)
             noise = torch.randn(x0.shape, generator=gen).to(self.device)
             x_t = self.schedule.q_sample(x0, levels, noise)
-            terms = self.loss(Denoiser(network, self.schedule, self.target)(x_t, levels), x0)
+            terms = self.loss(
+                Denoiser(network, self.schedule, self.target, self.model_cfg.skip_power)(
+                    x_t, levels
+                ),
+                x0,
+            )
             for k, v in terms.as_floats().items():
                 totals[k] = totals.get(k, 0.0) + v * len(chunk) / count
         return {("val_loss" if k == "total" else f"val_{k}"): v for k, v in totals.items()}

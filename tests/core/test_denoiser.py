@@ -17,7 +17,7 @@ def test_skip_target_passes_a_nearly_clean_frame_through() -> None:
     schedule = NoiseSchedule(16)
     x = torch.randn(2, 5, 16)
     levels = torch.arange(16).expand(2, 16)
-    x0 = Denoiser(Zero(), schedule, "skip")(x, levels)
+    x0 = Denoiser(Zero(), schedule, "skip", skip_power=1.0)(x, levels)
     abar = schedule.alphas_cumprod
     torch.testing.assert_close(x0[..., 0], abar[0] * x[..., 0])
     torch.testing.assert_close(x0[..., 15], abar[15] * x[..., 15])
@@ -29,3 +29,11 @@ def test_x0_target_is_the_network_output() -> None:
     assert torch.all(Denoiser(Zero(), NoiseSchedule(8), "x0")(x, torch.zeros(1, 8).long()) == 0)
     with pytest.raises(ValueError, match="target"):
         Denoiser(Zero(), NoiseSchedule(8), "eps")  # type: ignore[arg-type]
+
+
+def test_default_skip_fades_out_before_the_noise_is_large() -> None:
+    schedule = NoiseSchedule(96)
+    denoiser = Denoiser(Zero(), schedule, "skip")
+    abar = schedule.alphas_cumprod.double()
+    passed = denoiser.skip.double() * (1 - abar).sqrt()  # input noise let into the x0 estimate
+    assert float(denoiser.skip[0]) > 0.9 and float(passed.max()) < 0.05
