@@ -22,6 +22,7 @@ from tedi_core.bench.model import (
     bench_model,
     check_targets,
 )
+from tedi_core.bench.sampler import bench_sampler, rows_to_dicts
 from tedi_core.checkpoint import CheckpointError, load_model
 
 
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tedi-bench", description="Speed benchmarks of TEDi.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_model(sub)
+    _add_sampler(sub)
     return parser
 
 
@@ -72,6 +74,65 @@ def _add_model(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--device", choices=get_args(Device), default="cpu", help="default cpu")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(run=_run_model)
+
+
+def _add_sampler(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "sampler",
+        help="time whole streaming steps (network, inpainting, posterior) per stream count",
+        description="Time RollingSampler.step on streams past their warm-up, for each stream "
+        "count and frames-per-step: the frames per second a server loop can deliver.",
+    )
+    p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
+    p.add_argument(
+        "--streams",
+        type=int,
+        nargs="+",
+        default=[1, 8],
+        metavar="B",
+        help="concurrent streams (default 1 8)",
+    )
+    p.add_argument(
+        "--frames-per-step",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help="frames per step, trained values only (default: all trained)",
+    )
+    p.add_argument("--steps", type=int, default=50, help="timed steps (default 50)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(run=_run_sampler)
+
+
+def _run_sampler(args: argparse.Namespace) -> int:
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
+    model = load_model(args.checkpoint)
+    rows = bench_sampler(
+        model,
+        args.streams,
+        args.frames_per_step,
+        args.steps,
+        on_row=lambda r: print(f"measured {r}", file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {"threads": torch.get_num_threads(), "results": rows_to_dicts(rows)}, indent=2
+            )
+        )
+        return 0
+    print(
+        f"{'streams':>7} {'s':>3} {'p50 ms':>9} {'p99 ms':>9} {'fps total':>11} {'fps/stream':>11}"
+    )
+    for r in rows:
+        print(
+            f"{r.streams:>7} {r.frames_per_step:>3} {r.ms_per_step_p50:>9.2f} "
+            f"{r.ms_per_step_p99:>9.2f} {r.frames_per_s_total:>11.1f} "
+            f"{r.frames_per_s_per_stream:>11.1f}"
+        )
+    return 0
 
 
 def _run_model(args: argparse.Namespace) -> int:

@@ -149,3 +149,35 @@ def test_untrained_frames_per_step_and_bad_primers_are_refused() -> None:
     bad[2, 3] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
         sampler.start(0, bad)
+
+
+# Golden values: a tiny seeded Unet1D, stream seed 3, the first 6 emitted frames. They pin
+# down the whole step (warm-up, posterior, shift, noise order) for each frames-per-step; a
+# change of the sampler's numerics shows here first (regenerate only for an intended change).
+GOLDEN = {
+    1: ([0.0999, -0.0477, -0.162, 0.0713, 0.0556, -0.1053], 0.99),
+    2: ([0.1629, 0.0202, -0.1786, 0.1221, -0.0591, -0.0803], -6.897),
+    4: ([0.0526, 0.0458, -0.0253, -0.0304, -0.1612, -0.0651], -3.474),
+}
+
+
+@pytest.mark.parametrize("s", [1, 2, 4])
+def test_golden_emitted_frames(s: int) -> None:
+    sampler = RollingSampler(make_model(), frames_per_step=s)
+    out = torch.cat(run(sampler, sampler.start(seed=3), K // s - 1 + 6 // s + 1))[:6]
+    head, total = GOLDEN[s]
+    torch.testing.assert_close(out[:, :3].flatten()[:6], torch.tensor(head), atol=1e-4, rtol=0)
+    assert float(out.sum()) == pytest.approx(total, abs=2e-3)
+
+
+@pytest.mark.parametrize("s", [1, 2, 4])
+def test_a_stream_gives_the_same_frames_alone_and_in_a_batch_of_8(s: int) -> None:
+    sampler = RollingSampler(make_model(), frames_per_step=s)
+    solo = torch.cat(run(sampler, sampler.start(seed=3), 12))
+    batch = [sampler.start(seed=seed) for seed in (3, 10, 11, 12, 13, 14, 15, 16)]
+    frames = []
+    for _ in range(12):
+        step = sampler.step(batch)[0]
+        if step.emitted:
+            frames.append(step.frames)
+    torch.testing.assert_close(torch.cat(frames), solo, atol=1e-5, rtol=1e-5)

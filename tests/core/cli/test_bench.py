@@ -133,3 +133,28 @@ def test_help_lists_the_model_subcommand(capsys: pytest.CaptureFixture[str]) -> 
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "model" in capsys.readouterr().out
+
+
+def test_sampler_bench_reports_streaming_rows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tiny_checkpoint(tmp_path / "m.pt")
+    args = [
+        "sampler",
+        "--checkpoint",
+        str(tmp_path / "m.pt"),
+        "--streams",
+        "1",
+        "3",
+        "--steps",
+        "3",
+        "--json",
+    ]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    rows = report["results"]
+    assert [(r["streams"], r["frames_per_step"]) for r in rows] == [(1, 1), (3, 1), (1, 2), (3, 2)]
+    for r in rows:
+        assert r["frames_per_s_total"] == pytest.approx(
+            r["streams"] * r["frames_per_step"] / (r["ms_per_step_p50"] / 1e3), rel=0.01
+        )
