@@ -173,10 +173,10 @@ def test_golden_emitted_frames(s: int) -> None:
 @pytest.mark.parametrize("s", [1, 2, 4])
 def test_a_stream_gives_the_same_frames_alone_and_in_a_batch_of_8(s: int) -> None:
     sampler = RollingSampler(make_model(), frames_per_step=s)
-    solo = torch.cat(run(sampler, sampler.start(seed=3), 12))
+    solo = torch.cat(run(sampler, sampler.start(seed=3), 20))
     batch = [sampler.start(seed=seed) for seed in (3, 10, 11, 12, 13, 14, 15, 16)]
     frames = []
-    for _ in range(12):
+    for _ in range(20):
         step = sampler.step(batch)[0]
         if step.emitted:
             frames.append(step.frames)
