@@ -24,6 +24,19 @@ def root_relative_speed(motion: Motion) -> Tensor:
     return (rel[1:] - rel[:-1]).norm(dim=-1).mean(dim=-1) * motion.fps / skel.size()
 
 
+def jerk(motion: Motion) -> Tensor:
+    """(N-3,) mean jerk magnitude of the root-relative body joints per frame, sizes per s^3.
+
+    Frame i's value is the third difference over frames i..i+3 times fps^3: a transition that
+    snaps shows as a spike.
+    """
+    skel = motion.skeleton
+    body = [j for j in skel.body_joints() if j != skel.root]
+    rel = (motion.global_positions()[:, body] - motion.root_positions[:, None, :]) / skel.size()
+    third = rel[3:] - 3 * rel[2:-1] + 3 * rel[1:-2] - rel[:-3]  # (N-3, J', 3)
+    return third.norm(dim=-1).mean(dim=-1) * motion.fps**3
+
+
 def window_variance(motion: Motion, window: int = 60) -> Tensor:
     """(W,) variance over time of root-relative body joint positions in each `window` frames.
 
