@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import torch
 
 
 def shared_data_dir() -> Path:
@@ -32,3 +34,14 @@ def bandai_files(bandai_dir: Path) -> list[Path]:
 @pytest.fixture(scope="session")
 def cmu_files() -> list[Path]:
     return sorted(_need(shared_data_dir() / "cmu-sample" / "bvh").glob("*.bvh"))
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Every test runs torch on one thread: shared 2-core machines stall 2-thread OpenMP badly
+    when another process holds a core, and one thread keeps results bit-for-bit repeatable."""
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

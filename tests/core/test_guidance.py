@@ -27,14 +27,6 @@ from tests.core.test_sampler import C, ConstantDenoiser, K, make_model
 LAYOUT = make_model(ConstantDenoiser(torch.zeros(C, K))).layout
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Any:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 class SnapDenoiser(nn.Module):
     """The ideal x0 predictor for data made of a few poses far apart from one another.
 

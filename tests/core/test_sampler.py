@@ -18,14 +18,6 @@ K = 16
 C = FeatureLayout(7).channels
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Any:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 class ConstantDenoiser(nn.Module):
     """Predicts the same clean buffer whatever it sees: outputs can be worked out by hand."""
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 
 import pytest
 import torch
@@ -22,16 +21,6 @@ TINY = UnetConfig(
     level_embed_dim=32,
     norm_groups=4,
 )
-
-
-@pytest.fixture(autouse=True)
-def one_thread() -> Iterator[None]:
-    """Run tiny models on one thread: faster, and two OpenMP threads stall for seconds per step
-    when another process holds a core (seen here: 0.35 s -> 54 s for the overfit test)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 @pytest.fixture(scope="module")

@@ -1,10 +1,9 @@
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import pytest
-import torch
 
 from tedi_core.bench.model import (
     ModelBenchReport,
@@ -18,16 +17,7 @@ from tests.core.test_checkpoint import tiny_checkpoint
 
 
 @pytest.fixture()
-def one_thread(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture()
-def model(tmp_path: Path, one_thread: None) -> TediModel:
+def model(tmp_path: Path) -> TediModel:
     tiny_checkpoint(tmp_path / "m.pt")  # K = 16, trained for frames_per_step (1, 2)
     return load_model(tmp_path / "m.pt")
 

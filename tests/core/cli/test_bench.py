@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,16 +23,7 @@ FAST = ["--steps", "3", "--warmup", "1"]
 
 
 @pytest.fixture()
-def one_thread(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture()
-def checkpoint(tmp_path: Path, one_thread: None) -> str:
+def checkpoint(tmp_path: Path) -> str:
     tiny_checkpoint(tmp_path / "m.pt")  # K = 16, trained for frames_per_step (1, 2)
     return str(tmp_path / "m.pt")
 

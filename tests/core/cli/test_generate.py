@@ -6,20 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from tedi_core.bvh import read_bvh, write_bvh
 from tedi_core.cli.generate import main
 from tests.core.test_checkpoint import tiny_checkpoint
 from tests.synthetic import synthetic_clip
-
-
-@pytest.fixture(autouse=True)
-def one_thread() -> object:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_generate_writes_a_bvh_of_the_model_skeleton(
