@@ -160,14 +160,17 @@ class RollingSampler:
             return []
         x = torch.stack([st.buffer for st in streams])  # (B, C, K)
         levels = torch.stack([st.levels for st in streams])  # (B, K)
-        steady = bool(torch.all(levels == self.stairs))
+        at_stairs = torch.all(levels == self.stairs, dim=1, keepdim=True)  # (B, 1) streaming
+        steady = bool(at_stairs.all())
         # streaming streams share the cached staircase embedding; warm-up ones need their own
         if steady:
             x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
         else:
             x0 = self.denoiser(x, levels)
         x0 = self._inpaint(x0, streams)
-        target = torch.maximum(levels - self.s, self._floor(levels))  # (B, K)
+        # while warming up a position stops at its staircase level; once there, all move s down
+        floor = torch.where(at_stairs, torch.full_like(levels, -1), self.stairs.expand_as(levels))
+        target = torch.maximum(levels - self.s, floor)  # (B, K)
         moving = target < levels
         noise = torch.stack(
             [
@@ -180,20 +183,12 @@ class RollingSampler:
         x_next = torch.where(moving[:, None, :], stepped, x)
         return [self._advance(st, x_next[b], target[b], x0[b]) for b, st in enumerate(streams)]
 
-    def _floor(self, levels: Tensor) -> Tensor:
-        """The lowest level a position may reach this step: the staircase while warming up."""
-        at_stairs = torch.all(levels == self.stairs, dim=1, keepdim=True)  # (B, 1)
-        clean = torch.full_like(levels, -1)
-        return torch.where(at_stairs, clean, self.stairs.expand_as(levels))
-
     def _inpaint(self, x0: Tensor, streams: list[Stream]) -> Tensor:
-        positions = torch.arange(self.k, device=self.device)
-        out = []
-        for b, st in enumerate(streams):
-            allowed = (positions >= self.margin) | st.pin_strict  # (K,)
-            mask = st.pin_mask & allowed[None, :]
-            out.append(torch.where(mask, st.pin_values, x0[b]))
-        return torch.stack(out)
+        """x0 (B, C, K) with every stream's pins written over it, outside the margin."""
+        outside = torch.arange(self.k, device=self.device) >= self.margin  # (K,)
+        strict = torch.stack([st.pin_strict for st in streams])  # (B, K)
+        mask = torch.stack([st.pin_mask for st in streams]) & (outside | strict)[:, None, :]
+        return torch.where(mask, torch.stack([st.pin_values for st in streams]), x0)
 
     def _advance(self, st: Stream, x_next: Tensor, target: Tensor, x0: Tensor) -> StepOutput:
         if not bool(torch.all(target[: self.s] == -1)):  # still warming up: nothing pops
