@@ -30,7 +30,7 @@ class ModelConfig:
     fps: float = 30.0  # frame rate the model is trained and streams at
     frames_per_step: tuple[int, ...] = (1, 2, 4)  # s: frames popped per forward pass, trained for
     unet: UnetConfig = field(default_factory=UnetConfig)
-    target: Target = "skip"  # what the network outputs: "x0" (paper) or "skip" (denoiser.py)
+    target: Target = "skip"  # what the network outputs: "x0" (paper), "skip" or "v" (denoiser.py)
     skip_power: float = 100.0  # with target "skip": x0 = abar**skip_power * x + F
 
     def __post_init__(self) -> None:
@@ -91,6 +91,8 @@ class TrainConfig:
     w_recon: float = 0.8  # weight of the x0 reconstruction loss
     w_fk: float = 0.1  # weight of the forward-kinematics joint-position loss
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
+    chain: float = 0.0  # probability that a window runs from one clip's end into another's start
+    chain_blend: int = 8  # frames over which a chained window eases from one pose to the next
     stride: int = 4  # frames between training windows cut from a clip
     val_fraction: float = 0.1  # share of files held out for validation (chosen by path hash)
     mirror: bool = True  # random left/right mirroring
@@ -107,6 +109,10 @@ class TrainConfig:
             raise ValueError(f"p_random must be in [0, 1], got {self.p_random}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("steps and batch_size must be positive")
+        if not 0.0 <= self.chain <= 1.0:
+            raise ValueError(f"chain must be in [0, 1], got {self.chain}")
+        if self.chain_blend < 0:
+            raise ValueError(f"chain_blend must be at least 0, got {self.chain_blend}")
         if self.loss not in ("l1", "l2"):
             raise ValueError(f"loss must be 'l1' or 'l2', got {self.loss!r}")
 

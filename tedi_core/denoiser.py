@@ -5,6 +5,7 @@ that the losses, the inpainting and the posterior step use.
 
     target = "x0"    x0 = F(x_l, l)                      (the paper)
     target = "skip"  x0 = abar_l**p * x_l + F(x_l, l)    (a skip of nearly clean input frames)
+    target = "v"     x0 = sqrt(abar_l) * x_l + sqrt(1 - abar_l) * F(x_l, l)
 
 With "skip" a nearly clean frame is passed through and the network only adds a correction, so
 the frame popped at level 0 is as sharp as the buffer holds it, while noisier frames get the
@@ -14,19 +15,27 @@ where the skip fades out: the input noise it lets through, abar**p * sqrt(1 - ab
 error 0.035 with a skip against 0.36 with "x0". With p = 1 (a plain abar skip) an
 undertrained network passes up to 38% of the input noise at mid levels straight into its x0
 estimate, and the rolling output jittered at 3.6x the real frame-to-frame joint speed.
+
+"v" is the v-prediction parametrisation (F learns -v, v = sqrt(abar) noise - sqrt(1-abar) x0),
+written as an x0 estimate: c_skip = sqrt(abar) is the best linear guess of a unit-variance x0
+from x_l, and the network's output is scaled by c_out = sqrt(1 - abar). Near level 0 the
+network's error reaches x0 scaled down (by 0.08 at level 4 of 96), so pinned and nearly clean
+frames are carried through almost exactly by any network width, while at the top levels it is
+the paper's x0 prediction; F's target has unit variance at every level.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
+import torch
 from torch import Tensor, nn
 
 from tedi_core.schedule import NoiseSchedule
 from tedi_core.unet import LevelConditioning
 
-Target = Literal["x0", "skip"]
-TARGETS: tuple[Target, ...] = ("x0", "skip")
+Target = Literal["x0", "skip", "v"]
+TARGETS: tuple[Target, ...] = ("x0", "skip", "v")
 
 
 class Denoiser:
@@ -38,7 +47,13 @@ class Denoiser:
         self.network = network
         self.schedule = schedule
         self.target = target
-        self.skip = schedule.alphas_cumprod.double().pow(skip_power).float()  # (T,) c_skip
+        abar = schedule.alphas_cumprod.double()
+        if target == "v":
+            self.skip = abar.sqrt().float()  # (T,) c_skip
+            self.out = (1 - abar).sqrt().float()  # (T,) c_out
+        else:
+            self.skip = abar.pow(skip_power).float()
+            self.out = torch.ones_like(self.skip)
 
     def __call__(self, x: Tensor, levels: Tensor, cond: LevelConditioning | None = None) -> Tensor:
         """x (B, C, K) at levels (B or 1, K) -> x0 estimate (B, C, K); `cond` caches levels."""
@@ -46,4 +61,6 @@ class Denoiser:
         if self.target == "x0":
             return out
         c_skip = self.skip.to(x.device)[levels].unsqueeze(1)  # (B or 1, 1, K)
-        return c_skip * x + out
+        if self.target == "skip":
+            return c_skip * x + out
+        return c_skip * x + self.out.to(x.device)[levels].unsqueeze(1) * out

@@ -18,7 +18,9 @@ Symbols (paper -> code)
 Starting. A stream never emits a frame the model has not fully denoised:
 - with no primer (cold start), the buffer starts as pure noise at the top level and is
   lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
-  staircase level; the first emitted frame is then buffer position 0;
+  staircase level; the first emitted frame is then buffer position 0. A larger
+  `warmup_stride` lowers it in fewer, larger posterior steps (ceil((K - s) / stride)), which is
+  how the server starts a session in a few forward passes;
 - with a primer of L frames, the primer's last min(L, K) frames are pinned at the first
   positions (all channels, margin 0), the buffer warms up as above, and the primer frames are
   then stepped out silently. The first emitted frame is the frame right after the primer: the
@@ -53,6 +55,7 @@ class Stream:
     pin_strict: Tensor  # (K,) bool, pins honoured inside the margin too (the primer)
     pending: dict[int, tuple[Tensor, Tensor, bool]] = field(default_factory=dict)
     # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
+    warmup_stride: int = 1  # levels a position moves down per warm-up step (s: the paper's pace)
 
 
 @dataclass(frozen=True)
@@ -92,8 +95,17 @@ class RollingSampler:
         )
 
     # -- starting ---------------------------------------------------------------------------
-    def start(self, seed: int, primer: Tensor | None = None) -> Stream:
-        """A new stream; `primer` (L, C) are raw (unnormalised) features of clean frames."""
+    def start(
+        self, seed: int, primer: Tensor | None = None, warmup_stride: int | None = None
+    ) -> Stream:
+        """A new stream; `primer` (L, C) are raw (unnormalised) features of clean frames.
+
+        `warmup_stride`: levels per warm-up step, default s (every level visited, as in the
+        paper); at most K - s, which reaches the staircase in one step.
+        """
+        stride = self.s if warmup_stride is None else warmup_stride
+        if not 1 <= stride <= self.k - self.s:
+            raise ValueError(f"warmup_stride must lie in [1, {self.k - self.s}], got {stride}")
         gen = torch.Generator(device=self.device).manual_seed(seed)
         c, k = self.channels, self.k
         noise = torch.randn(c, k, generator=gen, device=self.device)
@@ -105,6 +117,7 @@ class RollingSampler:
             pin_values=torch.zeros(c, k, device=self.device),
             pin_mask=torch.zeros(c, k, dtype=torch.bool, device=self.device),
             pin_strict=torch.zeros(k, dtype=torch.bool, device=self.device),
+            warmup_stride=stride,
         )
         if primer is not None:
             if primer.ndim != 2 or primer.shape[1] != c or primer.shape[0] < 1:
@@ -123,8 +136,12 @@ class RollingSampler:
 
     def warmup_steps(self, stream: Stream) -> int:
         """Steps before the stream's first emitted frame (0 once it is streaming)."""
-        # from the top level K-1 down to the staircase's lowest level s-1, s levels a step
-        fill = 0 if bool(torch.equal(stream.levels, self.stairs)) else (self.k - self.s) // self.s
+        # from the top level K-1 down to the staircase's lowest level s-1, `stride` levels a step
+        if bool(torch.equal(stream.levels, self.stairs)):
+            fill = 0
+        else:
+            top = int((stream.levels - self.stairs).max())
+            fill = math.ceil(top / stream.warmup_stride)
         return fill + math.ceil(max(0, -stream.head) / self.s)
 
     # -- pins (inpainting) ------------------------------------------------------------------
@@ -170,7 +187,9 @@ class RollingSampler:
         x0 = self._inpaint(x0, streams)
         # while warming up a position stops at its staircase level; once there, all move s down
         floor = torch.where(at_stairs, torch.full_like(levels, -1), self.stairs.expand_as(levels))
-        target = torch.maximum(levels - self.s, floor)  # (B, K)
+        stride = torch.tensor([st.warmup_stride for st in streams], device=self.device)[:, None]
+        stride = torch.where(at_stairs, self.s, stride)  # (B, 1)
+        target = torch.maximum(levels - stride, floor)  # (B, K)
         moving = target < levels
         noise = torch.stack(
             [

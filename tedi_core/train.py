@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm import tqdm
 
 from tedi_core.augment import Mirror, augment_batch, turn
+from tedi_core.chaining import ClipChainer
 from tedi_core.checkpoint import model_payload, read_checkpoint, save_checkpoint
 from tedi_core.config import ModelConfig, TrainConfig
 from tedi_core.dataset import Corpus, WindowDataset
@@ -136,6 +137,13 @@ class Trainer:
         self.val_clips = [corpus.features[i] for i in val_ids if corpus.features[i].shape[0] >= k]
         if not self.train_clips:
             raise ValueError(f"no training clip is at least {k} frames long")
+        self.chainer = (  # every training clip, short ones too, can lend a tail or a head
+            ClipChainer(
+                [corpus.features[i] for i in train_ids], corpus.skeleton, k, train_cfg.chain_blend
+            )
+            if train_cfg.chain > 0
+            else None
+        )
         skel = corpus.skeleton
         self.layout = FeatureLayout.for_skeleton(skel)
         self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
@@ -268,7 +276,7 @@ class Trainer:
                 sampler.set_epoch(epoch)
             for raw in loader:  # (B, C, K) raw features
                 x = augment_batch(
-                    raw.transpose(1, 2),
+                    self._chain(raw.transpose(1, 2)),
                     self.mirror if self.cfg.mirror else None,
                     self.top_joints,
                     self.cfg.turn,
@@ -276,6 +284,19 @@ class Trainer:
                 )
                 yield self.normalizer.normalize(x).transpose(1, 2).contiguous().to(self.device)
             epoch += 1
+
+    def _chain(self, windows: Tensor) -> Tensor:
+        """(B, K, C): each window replaced by a chained one with probability `chain`."""
+        if self.chainer is None:
+            return windows
+        picks = (torch.rand(windows.shape[0], generator=self.generator) < self.cfg.chain).tolist()
+        if not any(picks):
+            return windows
+        out = windows.clone()
+        for i, pick in enumerate(picks):
+            if pick:
+                out[i] = self.chainer.sample(self.generator).to(out)
+        return out
 
     # -- validation -------------------------------------------------------------------------
     @torch.no_grad()

@@ -37,3 +37,21 @@ def test_default_skip_fades_out_before_the_noise_is_large() -> None:
     abar = schedule.alphas_cumprod.double()
     passed = denoiser.skip.double() * (1 - abar).sqrt()  # input noise let into the x0 estimate
     assert float(denoiser.skip[0]) > 0.9 and float(passed.max()) < 0.05
+
+
+def test_v_target_scales_the_network_by_the_noise_it_removes() -> None:
+    schedule = NoiseSchedule(96)
+    x = torch.randn(2, 5, 96)
+    levels = torch.arange(96).expand(2, 96)
+    abar = schedule.alphas_cumprod
+
+    class One(Zero):
+        def forward(
+            self, x: Tensor, levels: Tensor | None = None, *, cond: object = None
+        ) -> Tensor:
+            return torch.ones_like(x)
+
+    x0 = Denoiser(One(), schedule, "v")(x, levels)
+    torch.testing.assert_close(x0, abar.sqrt() * x + (1 - abar).sqrt())
+    # at level 0 an output of 1 moves the estimate by under 3%: nearly clean frames carry through
+    assert float((1 - abar[0]).sqrt()) < 0.03 and float(abar[-1]) < 1e-3

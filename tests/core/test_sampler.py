@@ -74,6 +74,21 @@ def test_cold_start_warms_up_to_the_staircase_then_emits_from_frame_zero(s: int)
     assert sampler.step([stream])[0].first_frame == s
 
 
+@pytest.mark.parametrize(("s", "stride"), [(1, 4), (1, 15), (2, 5), (4, 3)])
+def test_a_larger_warmup_stride_reaches_the_staircase_in_fewer_steps(s: int, stride: int) -> None:
+    sampler = RollingSampler(make_model(), frames_per_step=s)
+    stream = sampler.start(seed=0, warmup_stride=stride)
+    warm = sampler.warmup_steps(stream)
+    assert warm == -(-(K - s) // stride)
+    for _ in range(warm):
+        assert not sampler.step([stream])[0].emitted
+    assert torch.equal(stream.levels, sampler.stairs)
+    first = sampler.step([stream])[0]
+    assert first.emitted and first.first_frame == 0
+    with pytest.raises(ValueError, match="warmup_stride"):
+        sampler.start(seed=0, warmup_stride=K)
+
+
 def test_primer_frames_are_pinned_and_never_re_emitted() -> None:
     target = torch.randn(C, K)
     sampler = RollingSampler(make_model(ConstantDenoiser(target)))
