@@ -1,1 +1,1 @@
-"""TEDi Stream server (arrives with the server issue)."""
+"""TEDi Stream server: sessions, one batched engine, WebSocket frames (docs/protocol.md)."""

@@ -30,13 +30,15 @@ def generate_features(
     *,
     guides: Sequence[Guide] = (),
     trajectory: Trajectory | None = None,
+    warmup_stride: int | None = None,
 ) -> Tensor:
     """(frames, C) raw features of the first `frames` emitted frames of one stream.
 
     Raises guidance.ScheduleError when a guide or the trajectory cannot be honoured.
+    `warmup_stride` as in RollingSampler.start (the server starts streams with a larger one).
     """
     sampler = RollingSampler(model, frames_per_step)
-    stream = sampler.start(seed, None if primer is None else primer.features)
+    stream = sampler.start(seed, None if primer is None else primer.features, warmup_stride)
     controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
     for guide in guides:
         controller.schedule_guide(guide)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import bisect
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -195,6 +196,45 @@ class Controller:
                 continue
             height = None if trajectory.height is None else float(trajectory.height[i])
             self._pin_root(n + i, None if i == 0 and previous is None else disp[i], height)
+
+    @torch.inference_mode()
+    def cancel_guide(self, start: int) -> None:
+        """Drop the guide that starts at `start`; its frames go back to the trajectory, if any.
+
+        Raises KeyError if no guide starts there and ScheduleError once its first frame is
+        inside the margin (it is playing, or about to).
+        """
+        self._forget_past()
+        match = [(a, b) for a, b in self._guides if a == start]
+        if not match:
+            raise KeyError(start)
+        a, b = match[0]
+        if a < self.earliest_frame:
+            raise ScheduleError(
+                f"the guide at frame {a} has already started (frames before "
+                f"{self.earliest_frame} are inside the margin or emitted)",
+                self.earliest_frame,
+            )
+        self._guides.remove((a, b))
+        for frame in range(a, b):
+            _unpin(self.stream, frame)
+            xz = self._path.get(frame)
+            if xz is not None:
+                previous = self._previous_xz(frame)
+                self._pin_root(frame, None if previous is None else xz - previous, None)
+
+    def state(self) -> dict[str, Any]:
+        """The schedule as plain data (session snapshots); load_state() restores it."""
+        return {
+            "origin": self.origin.tolist(),
+            "guides": [list(g) for g in self._guides],
+            "path": [[f, xz.tolist()] for f, xz in sorted(self._path.items())],
+        }
+
+    def load_state(self, data: dict[str, Any]) -> None:
+        self.origin = torch.tensor(data["origin"], dtype=torch.float32).reshape(2)
+        self._guides = sorted((int(a), int(b)) for a, b in data["guides"])
+        self._path = {int(f): torch.tensor(xz, dtype=torch.float32) for f, xz in data["path"]}
 
     # -- internals --------------------------------------------------------------------------
     def _pin_root(self, frame: int, disp: Tensor | None, height: float | None) -> None:

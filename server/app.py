@@ -1,0 +1,486 @@
+"""The HTTP and WebSocket API (DESIGN.md section 6; docs/protocol.md is its user's guide).
+
+`create_app()` builds one server: a model, one engine thread, the clip library, metrics and
+the routes. Requests that change a stream run their work under the engine's lock in a worker
+thread (`run_locked`), so the event loop never waits on the model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import logging
+import secrets
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Annotated, Any, TypeVar
+
+import torch
+from fastapi import Depends, FastAPI, Header, Query, Request, Response, WebSocket
+from fastapi.responses import PlainTextResponse
+
+from tedi_core.checkpoint import TediModel, load_model
+from tedi_core.guidance import Guide, ScheduleError, Trajectory
+from tedi_server import errors, snapshot
+from tedi_server.clips import ClipLibrary
+from tedi_server.engine import Engine
+from tedi_server.errors import ApiError
+from tedi_server.inputs import motion_features
+from tedi_server.limits import BodyLimit
+from tedi_server.metrics import Metrics
+from tedi_server.schemas import (
+    ClipOut,
+    CreateSession,
+    GuideInput,
+    GuideOut,
+    Health,
+    JointOut,
+    MotionInput,
+    PrimerSet,
+    SessionCreated,
+    SessionStatus,
+    SkeletonOut,
+    TrajectoryInput,
+    TrajectoryOut,
+)
+from tedi_server.session import GuideRecord, Session, history_frames, new_session_id
+from tedi_server.settings import Settings
+from tedi_server.stream import serve_stream
+
+log = logging.getLogger("tedi_server")
+T = TypeVar("T")
+CONTACT_NAMES = ["left_heel", "left_toe", "right_heel", "right_toe"]
+
+
+@dataclass(eq=False)
+class ServerState:
+    settings: Settings
+    model: TediModel
+    engine: Engine
+    clips: ClipLibrary
+    metrics: Metrics
+
+    def token_ok(self, session: Session, token: str) -> bool:
+        return hmac.compare_digest(session.token.encode(), token.encode())
+
+    async def run_locked(self, fn: Callable[[], T]) -> T:
+        """Run `fn` under the engine lock in a worker thread (it waits for the current tick)."""
+        return await asyncio.to_thread(self.engine.locked, fn)
+
+    def history(self, fps: float) -> int:
+        return history_frames(self.settings.history_s, fps)
+
+
+def create_app(settings: Settings | None = None, model: TediModel | None = None) -> FastAPI:
+    settings = settings or Settings()
+    if settings.max_lag_s > settings.history_s:
+        raise ValueError("TEDI_MAX_LAG_S must not exceed TEDI_HISTORY_S")
+    if settings.threads:
+        torch.set_num_threads(settings.threads)
+    model = model or load_model(settings.model, device=settings.device)
+    metrics = Metrics()
+    engine = Engine(
+        model,
+        metrics,
+        device=settings.device,
+        max_batch=settings.max_batch,
+        lookahead=settings.lookahead_frames,
+        warmup_steps=settings.warmup_steps,
+    )
+    state = ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine.start(asyncio.get_running_loop())
+        reaper = asyncio.create_task(_expire_idle(state))
+        try:
+            yield
+        finally:
+            reaper.cancel()
+            for session_id in list(engine.sessions):
+                _close(state, session_id)
+            engine.stop()
+
+    app = FastAPI(
+        title="TEDi Stream",
+        version="1",
+        summary="Endless motion from a rolling diffusion buffer, streamed per session.",
+        lifespan=lifespan,
+    )
+    app.state.tedi = state
+    errors.install(app)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
+    _routes(app, state)
+    return app
+
+
+# -- dependencies ---------------------------------------------------------------------------
+def session_of(
+    request: Request,
+    session_id: str,
+    authorization: Annotated[str | None, Header(description="Bearer <session token>")] = None,
+    token: Annotated[str | None, Query(description="the session token (browsers)")] = None,
+) -> Session:
+    """The session named in the path, if the request carries its token."""
+    state: ServerState = request.app.state.tedi
+    session = state.engine.sessions.get(session_id)
+    if session is None:
+        raise ApiError(404, f"unknown session {session_id}")
+    given = token
+    if authorization is not None:
+        scheme, _, value = authorization.partition(" ")
+        if scheme.lower() != "bearer" or not value:
+            raise ApiError(401, "the Authorization header must be 'Bearer <token>'")
+        given = value
+    if given is None:
+        raise ApiError(401, "this route needs the session's token (Authorization: Bearer)")
+    if not state.token_ok(session, given):
+        raise ApiError(403, "wrong token for this session")
+    session.touch()
+    return session
+
+
+def check_api_key(
+    request: Request,
+    x_api_key: Annotated[str | None, Header(description="needed when TEDI_API_KEY is set")] = None,
+) -> None:
+    expected = request.app.state.tedi.settings.api_key
+    if expected is None:
+        return
+    if x_api_key is None:
+        raise ApiError(401, "creating a session needs the X-API-Key header")
+    if not hmac.compare_digest(x_api_key.encode(), expected.encode()):
+        raise ApiError(403, "wrong API key")
+
+
+SessionDep = Annotated[Session, Depends(session_of)]
+
+
+def _routes(app: FastAPI, state: ServerState) -> None:
+    settings, model, engine = state.settings, state.model, state.engine
+    fps = model.config.fps
+
+    # -- sessions ---------------------------------------------------------------------------
+    @app.post(
+        "/sessions",
+        status_code=201,
+        response_model=SessionCreated,
+        dependencies=[Depends(check_api_key)],
+        tags=["sessions"],
+    )
+    async def create_session(body: CreateSession) -> SessionCreated:
+        """Create a session: a new stream (cold start or from a primer), or a snapshot's."""
+        if len(engine.sessions) >= settings.max_sessions:
+            raise ApiError(429, f"the server is at capacity ({settings.max_sessions} sessions)")
+        if body.fps is not None and abs(body.fps - fps) > 1e-6:
+            raise ApiError(422, f"this model streams at {fps:g} fps; omit fps or send {fps:g}")
+        session_id = new_session_id()
+        if body.snapshot is not None:
+            if body.primer is not None or body.seed is not None:
+                raise ApiError(422, "a session from a snapshot takes neither seed nor primer")
+            s = body.snapshot.get("frames_per_step")
+            if s not in engine.samplers:
+                raise ApiError(422, f"snapshot frames_per_step {s!r} is not one of this model's")
+            try:
+                session = snapshot.restore(
+                    body.snapshot, model, engine.samplers[s], session_id, state.history(fps)
+                )
+            except ValueError as err:
+                raise ApiError(422, f"snapshot refused: {err}") from err
+        else:
+            if body.frames_per_step not in engine.samplers:
+                raise ApiError(
+                    422,
+                    f"frames_per_step must be one of {sorted(engine.samplers)} "
+                    f"(as trained), got {body.frames_per_step}",
+                )
+            seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
+            primer, name = None, None
+            if body.primer is not None:
+                primer, name = motion_features(
+                    body.primer, model, state.clips, settings.max_primer_frames, "primer"
+                )
+            stream, controller = await asyncio.to_thread(
+                engine.new_stream, seed, body.frames_per_step, primer
+            )
+            session = Session(
+                session_id,
+                seed,
+                body.frames_per_step,
+                fps,
+                stream,
+                controller,
+                state.history(fps),
+                primer_name=name,
+            )
+        engine.add(session)
+        state.metrics.sessions.set(len(engine.sessions))
+        state.metrics.sessions_created.inc()
+        return SessionCreated(
+            id=session.id,
+            token=session.token,
+            seed=session.seed,
+            fps=session.fps,
+            frames_per_step=session.s,
+            next_seq=session.next_seq,
+            stream=f"/sessions/{session.id}/stream",
+        )
+
+    @app.get("/sessions/{session_id}", response_model=SessionStatus, tags=["sessions"])
+    async def session_status(session: SessionDep) -> SessionStatus:
+        return _status(session)
+
+    @app.delete("/sessions/{session_id}", status_code=204, tags=["sessions"])
+    async def delete_session(session: SessionDep) -> Response:
+        _close(state, session.id)
+        return Response(status_code=204)
+
+    @app.get("/sessions/{session_id}/snapshot", tags=["sessions"])
+    async def session_snapshot(session: SessionDep) -> dict[str, Any]:
+        """The session's complete state; POST /sessions {"snapshot": ...} continues it."""
+        return await state.run_locked(lambda: snapshot.take(session, model))
+
+    # -- primer, guides, trajectory -----------------------------------------------------------
+    @app.put("/sessions/{session_id}/primer", response_model=PrimerSet, tags=["control"])
+    async def set_primer(session: SessionDep, body: MotionInput) -> PrimerSet:
+        """Continue from this clip: frames not yet generated follow it (guides are dropped)."""
+        primer, name = motion_features(
+            body, model, state.clips, settings.max_primer_frames, "primer"
+        )
+        stream, controller = await asyncio.to_thread(
+            engine.new_stream, session.seed, session.s, primer
+        )
+
+        def swap() -> PrimerSet:
+            dropped = len(session.pending_guides())
+            for g in session.pending_guides():
+                g.cancelled = True
+            session.stream, session.controller = stream, controller
+            session.offset = session.next_seq
+            session.origin = controller.origin.clone()
+            session.primer_name = name
+            session.trajectory = None
+            return PrimerSet(
+                starts_at=session.next_seq,
+                primer_frames=int(primer.features.shape[0]),
+                guides_cancelled=dropped,
+            )
+
+        return await state.run_locked(swap)
+
+    @app.post(
+        "/sessions/{session_id}/guides",
+        status_code=201,
+        response_model=GuideOut,
+        tags=["control"],
+        responses={409: {"description": "too late or overlapping; see earliest_frame"}},
+    )
+    async def add_guide(session: SessionDep, body: GuideInput) -> GuideOut:
+        """Schedule a clip to play from session frame `frame` (Algorithm 1 inpainting)."""
+        clip, name = motion_features(body, model, state.clips, settings.max_guide_frames, "guide")
+        if len(session.pending_guides()) >= settings.max_guides:
+            raise ApiError(429, f"this session has {settings.max_guides} pending guides already")
+
+        def schedule() -> GuideRecord:
+            guide = Guide(
+                clip.features,
+                session.stream_frame(body.frame),
+                turn=body.turn,
+                heading=body.heading if body.turn else 0.0,
+            )
+            try:
+                session.controller.schedule_guide(guide)
+            except ScheduleError as err:
+                earliest = session.offset + err.earliest_frame
+                raise ApiError(409, _in_seq(str(err), session), earliest_frame=earliest) from err
+            record = GuideRecord(
+                next(session.guide_ids),
+                name,
+                body.frame,
+                body.frame + int(clip.features.shape[0]),
+                body.turn,
+                body.heading,
+            )
+            session.guides[record.id] = record
+            return record
+
+        return _guide_out(await state.run_locked(schedule), session)
+
+    @app.get("/sessions/{session_id}/guides", response_model=list[GuideOut], tags=["control"])
+    async def list_guides(session: SessionDep) -> list[GuideOut]:
+        return [_guide_out(g, session) for g in session.guides.values()]
+
+    @app.delete(
+        "/sessions/{session_id}/guides/{guide_id}", response_model=GuideOut, tags=["control"]
+    )
+    async def cancel_guide(session: SessionDep, guide_id: int) -> GuideOut:
+        """Cancel a guide that has not started yet (409 once it is inside the margin)."""
+        record = session.guides.get(guide_id)
+        if record is None:
+            raise ApiError(404, f"no guide {guide_id} in this session")
+
+        def cancel() -> GuideRecord:
+            if record.state(session.next_seq) != "scheduled":
+                raise ApiError(409, f"guide {guide_id} is {record.state(session.next_seq)}")
+            try:
+                session.controller.cancel_guide(session.stream_frame(record.start))
+            except ScheduleError as err:
+                raise ApiError(409, f"guide {guide_id} has already started: {err}") from err
+            except KeyError as err:
+                raise ApiError(409, f"guide {guide_id} is no longer scheduled") from err
+            record.cancelled = True
+            return record
+
+        return _guide_out(await state.run_locked(cancel), session)
+
+    @app.post(
+        "/sessions/{session_id}/trajectory",
+        response_model=TrajectoryOut,
+        tags=["control"],
+        responses={409: {"description": "too late; see earliest_frame"}},
+    )
+    async def set_trajectory(session: SessionDep, body: TrajectoryInput) -> TrajectoryOut:
+        """Override the root path from frame `start` (x, z and optionally height)."""
+        if body.height is not None and len(body.height) != len(body.xz):
+            raise ApiError(422, f"height has {len(body.height)} values, xz {len(body.xz)}")
+        if len(body.xz) > settings.max_primer_frames:
+            raise ApiError(413, f"a trajectory has at most {settings.max_primer_frames} frames")
+
+        def apply() -> TrajectoryOut:
+            traj = Trajectory(
+                session.stream_frame(body.start),
+                torch.tensor(body.xz, dtype=torch.float64),
+                None if body.height is None else torch.tensor(body.height, dtype=torch.float64),
+            )
+            try:
+                session.controller.set_trajectory(traj)
+            except ScheduleError as err:
+                earliest = session.offset + err.earliest_frame
+                raise ApiError(409, _in_seq(str(err), session), earliest_frame=earliest) from err
+            session.trajectory = (body.start, body.start + len(body.xz))
+            return TrajectoryOut(start=body.start, last=body.start + len(body.xz) - 1)
+
+        return await state.run_locked(apply)
+
+    # -- streaming ----------------------------------------------------------------------------
+    @app.websocket("/sessions/{session_id}/stream")
+    async def stream(
+        ws: WebSocket,
+        session_id: str,
+        token: str | None = None,
+        format: str = "msgpack",
+        positions: bool = False,
+        pace: str = "realtime",
+        resume: int | None = None,
+    ) -> None:
+        header = ws.headers.get("authorization")
+        if token is None and header is not None and header.lower().startswith("bearer "):
+            token = header[7:]
+        await serve_stream(ws, state, session_id, token, format, positions, pace, resume)
+
+    # -- the model and the server -------------------------------------------------------------
+    @app.get("/skeleton", response_model=SkeletonOut, tags=["model"])
+    async def skeleton() -> SkeletonOut:
+        """The hierarchy clients build their rig from; frames list joints in this order."""
+        skel = model.skeleton
+        return SkeletonOut(
+            joints=[
+                JointOut(name=n, parent=p, offset=tuple(float(v) for v in skel.offsets[j]))
+                for j, (n, p) in enumerate(zip(skel.names, skel.parents, strict=True))
+            ],
+            root=skel.root,
+            fps=fps,
+            frames_per_step=sorted(engine.samplers),
+            contacts=CONTACT_NAMES,
+        )
+
+    @app.get("/clips", response_model=list[ClipOut], tags=["model"])
+    async def clips() -> list[ClipOut]:
+        """Clips usable by name as primers and guides."""
+        listing = await asyncio.to_thread(state.clips.listing)
+        return [
+            ClipOut(name=e.name, frames=n, seconds=n / fps, source=e.source) for e, n in listing
+        ]
+
+    @app.get("/healthz", response_model=Health, tags=["server"])
+    async def healthz(response: Response) -> Health:
+        ok = engine.alive()
+        if not ok:
+            response.status_code = 503
+        return Health(
+            status="ok" if ok else "degraded",
+            sessions=len(engine.sessions),
+            model_step=model.step,
+            device=str(engine.device),
+        )
+
+    @app.get("/metrics", response_class=PlainTextResponse, tags=["server"])
+    async def metrics(request: Request) -> PlainTextResponse:
+        """Prometheus text: sessions, frames, step latency, batch size, lookahead and lag."""
+
+        def refresh() -> None:
+            live = list(engine.sessions.values())
+            state.metrics.sessions.set(len(live))
+            state.metrics.lookahead.set(sum(x.lookahead() for x in live))
+            lags = [x.next_seq - c.cursor for x in live for c in list(x.clients.values())]
+            state.metrics.client_lag.set(max(lags, default=0))
+
+        return PlainTextResponse(
+            state.metrics.render(refresh), media_type="text/plain; version=0.0.4"
+        )
+
+
+# -- helpers --------------------------------------------------------------------------------
+def _status(session: Session) -> SessionStatus:
+    traj = session.trajectory
+    return SessionStatus(
+        id=session.id,
+        seed=session.seed,
+        fps=session.fps,
+        frames_per_step=session.s,
+        next_seq=session.next_seq,
+        oldest_seq=session.oldest_seq(),
+        earliest_schedulable=session.earliest_seq(),
+        clients=len(session.clients),
+        lookahead=session.lookahead(),
+        guides=[_guide_out(g, session) for g in session.pending_guides()],
+        trajectory=None if traj is None else TrajectoryOut(start=traj[0], last=traj[1] - 1),
+        primer=session.primer_name,
+        idle_s=round(session.idle_for(), 3),
+    )
+
+
+def _guide_out(record: GuideRecord, session: Session) -> GuideOut:
+    return GuideOut(
+        id=record.id,
+        name=record.name,
+        start=record.start,
+        last=record.stop - 1,
+        state=record.state(session.next_seq),
+    )
+
+
+def _in_seq(message: str, session: Session) -> str:
+    """A controller message speaks stream frames; sessions speak seq (equal unless re-primed)."""
+    if session.offset == 0:
+        return message
+    return f"{message} (stream frames; add {session.offset} for session seq)"
+
+
+def _close(state: ServerState, session_id: str) -> None:
+    session = state.engine.remove(session_id)
+    if session is not None:
+        session.notify()
+        state.metrics.sessions.set(len(state.engine.sessions))
+
+
+async def _expire_idle(state: ServerState) -> None:
+    ttl = state.settings.session_ttl_s
+    while True:
+        await asyncio.sleep(min(5.0, ttl / 4))
+        for session in list(state.engine.sessions.values()):
+            if session.idle_for() > ttl:
+                log.info("session %s expired after %.0f s idle", session.id, ttl)
+                _close(state, session.id)
+                state.metrics.sessions_expired.inc()

@@ -1,0 +1,169 @@
+"""The engine: one thread that steps every session needing frames, batched per tick.
+
+Each tick takes the sessions whose next frame is wanted (a client is within `lookahead` frames
+of it, session.py), groups them by frames per step (streams of one s share one staircase, so
+each group is one forward pass of up to `max_batch` streams), steps them, decodes the popped
+frames and appends them to the sessions' rings. The event loop is told through
+`call_soon_threadsafe`, so it is never blocked by the model. Sessions join and leave between
+ticks; the lock is held for a whole tick and by every request that changes a stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import TypeVar
+
+import torch
+
+from tedi_core.checkpoint import TediModel
+from tedi_core.guidance import Controller
+from tedi_core.primer import Primer
+from tedi_core.sampler import RollingSampler, Stream
+from tedi_server.frames import decode_frames
+from tedi_server.metrics import Metrics
+from tedi_server.session import Session
+
+T = TypeVar("T")
+log = logging.getLogger("tedi_server.engine")
+
+
+class Engine:
+    def __init__(
+        self,
+        model: TediModel,
+        metrics: Metrics,
+        device: str = "cpu",
+        max_batch: int = 64,
+        lookahead: int = 8,
+        warmup_steps: int = 8,
+    ) -> None:
+        self.model = model
+        self.metrics = metrics
+        self.device = torch.device(device)
+        self.max_batch = max_batch
+        self.lookahead = lookahead
+        self.samplers = {
+            s: RollingSampler(model, s, device=self.device) for s in model.config.frames_per_step
+        }
+        k = model.config.window
+        self.warmup_stride = {  # levels per warm-up step so a start takes `warmup_steps` passes
+            s: max(1, min(k - s, -(-(k - s) // warmup_steps))) for s in self.samplers
+        }
+        self.lock = threading.Lock()
+        self.sessions: dict[str, Session] = {}
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.ticks = 0
+        self.frames_total = 0
+
+    # -- life cycle -------------------------------------------------------------------------
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._thread = threading.Thread(target=self._run, name="tedi-engine", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def wake(self) -> None:
+        """A client moved or a session changed: run a tick soon."""
+        self._wake.set()
+
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- sessions (call under no lock; they take it) ----------------------------------------
+    def new_stream(self, seed: int, s: int, primer: Primer | None) -> tuple[Stream, Controller]:
+        sampler = self.samplers[s]
+        with torch.inference_mode():
+            stream = sampler.start(
+                seed,
+                None if primer is None else primer.features,
+                warmup_stride=self.warmup_stride[s],
+            )
+        controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
+        return stream, controller
+
+    def add(self, session: Session) -> None:
+        with self.lock:
+            self.sessions[session.id] = session
+        self.wake()
+
+    def remove(self, session_id: str) -> Session | None:
+        with self.lock:
+            session = self.sessions.pop(session_id, None)
+            if session is not None:
+                session.closed = True
+        return session
+
+    def locked(self, fn: Callable[[], T]) -> T:
+        """Run `fn` between ticks (a request changing a stream); wakes the engine after."""
+        with self.lock:
+            out = fn()
+        self.wake()
+        return out
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.clear()
+            try:
+                worked = self.tick()
+            except Exception:  # a bug must not end every session: log it, count it, go on
+                log.exception("engine tick failed")
+                self.metrics.engine_errors.inc()
+                time.sleep(0.05)
+                continue
+            if not worked:
+                self._wake.wait(timeout=0.05)
+
+    def tick(self) -> bool:
+        """One batched step of the sessions below their lookahead; False if none was due.
+
+        A tick runs once some session is down to half its lookahead (or has none yet), and
+        then tops up every session below its full lookahead, so sessions that consume at the
+        same pace are stepped in the same forward passes instead of one after another.
+        """
+        with self.lock:
+            low = max(1, self.lookahead // 2)
+            live = list(self.sessions.values())
+            if not any(x.next_seq < x.wanted(low) for x in live):
+                return False
+            groups: dict[int, list[Session]] = defaultdict(list)
+            for session in live:
+                if session.next_seq < session.wanted(self.lookahead):
+                    groups[session.s].append(session)
+            changed: list[Session] = []
+            for s, group in groups.items():
+                for i in range(0, len(group), self.max_batch):
+                    batch = group[i : i + self.max_batch]
+                    started = time.perf_counter()
+                    outputs = self.samplers[s].step([x.stream for x in batch])
+                    self.metrics.step_seconds.observe(time.perf_counter() - started)
+                    self.metrics.batch_size.observe(len(batch))
+                    for session, out in zip(batch, outputs, strict=True):
+                        if not out.emitted:
+                            continue
+                        frames, origin = decode_frames(
+                            self.model, out.frames, session.origin, session.next_seq, session.fps
+                        )
+                        session.append(frames, origin)
+                        self.frames_total += len(frames)
+                        self.metrics.frames.inc(len(frames))
+                        changed.append(session)
+            self.ticks += 1
+        loop = self._loop
+        if loop is not None and changed:
+            for session in changed:
+                loop.call_soon_threadsafe(session.notify)
+        return True

@@ -1,0 +1,100 @@
+"""Streamed frames: generated features decoded to what a game needs, and their wire encodings.
+
+A frame is the pose of one instant of a session's stream (docs/protocol.md, "Frame"):
+
+    seq        gap-free sequence number, 0 for the session's first frame
+    t          stream time in seconds, seq / fps
+    root       world position (x, y, z) of the skeleton's root joint, the model's units
+    rotations  (J, 4) local rotation of every joint as a unit quaternion (w, x, y, z)
+    contacts   (4,) foot contact labels in [0, 1]: left heel, left toe, right heel, right toe
+    positions  (J, 3) global joint positions, sent only to clients that ask for them
+
+Decoding runs in the engine's thread, once per tick for every frame the tick produced.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import msgpack
+import numpy as np
+import torch
+from torch import Tensor
+
+from tedi_core.checkpoint import TediModel
+from tedi_core.features import decode
+from tedi_core.rotations import matrix_to_quat
+from tedi_core.skeleton import forward_kinematics
+
+WireFormat = Literal["msgpack", "json"]
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    seq: int
+    t: float
+    root: np.ndarray  # (3,) float32
+    rotations: np.ndarray  # (J, 4) float32
+    contacts: np.ndarray  # (4,) float32
+    positions: np.ndarray  # (J, 3) float32
+
+    def message(self, positions: bool) -> dict[str, Any]:
+        msg: dict[str, Any] = {
+            "type": "frame",
+            "seq": self.seq,
+            "t": self.t,
+            "root": self.root.tolist(),
+            "rotations": self.rotations.tolist(),
+            "contacts": self.contacts.tolist(),
+        }
+        if positions:
+            msg["positions"] = self.positions.tolist()
+        return msg
+
+
+def decode_frames(
+    model: TediModel, normalised: Tensor, origin: Tensor, first_seq: int, fps: float
+) -> tuple[list[Frame], Tensor]:
+    """Frames of normalised (N, C) features continuing from root ground position `origin` (2,).
+
+    Returns the frames and the new origin: the last frame's root ground position.
+    """
+    raw = model.normalizer.denormalize(normalised.detach().cpu().double())
+    rotations, root = decode(raw, model.skeleton, origin.double())
+    _, positions = forward_kinematics(model.skeleton, rotations, root)
+    quats = matrix_to_quat(rotations).float().numpy()
+    contacts = raw[:, model.layout.contacts].clamp(0, 1).float().numpy()
+    root_np, pos_np = root.float().numpy(), positions.float().numpy()
+    frames = [
+        Frame(
+            seq=first_seq + i,
+            t=(first_seq + i) / fps,
+            root=root_np[i],
+            rotations=quats[i],
+            contacts=contacts[i],
+            positions=pos_np[i],
+        )
+        for i in range(raw.shape[0])
+    ]
+    return frames, root[-1, [0, 2]].float() if raw.shape[0] else origin
+
+
+def encode(message: dict[str, Any], wire: WireFormat) -> bytes | str:
+    """A message as one WebSocket message: binary msgpack (floats as float32) or JSON text."""
+    if wire == "msgpack":
+        return msgpack.packb(message, use_single_float=True)
+    return json.dumps(message, separators=(",", ":"))
+
+
+def decode_message(data: bytes | str) -> dict[str, Any]:
+    """The inverse of encode() (clients and tests)."""
+    out = msgpack.unpackb(data) if isinstance(data, bytes) else json.loads(data)
+    if not isinstance(out, dict):
+        raise ValueError("a message is a map")
+    return out
+
+
+def origin_tensor(xz: Any) -> Tensor:
+    return torch.as_tensor(xz, dtype=torch.float32).reshape(2)

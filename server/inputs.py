@@ -1,0 +1,78 @@
+"""Uploaded motion (a clip name, BVH text or JSON frames) turned into features, with limits.
+
+Every problem becomes an ApiError with the contract's status: 404 unknown clip, 413 longer
+than the limit, 422 malformed, of another skeleton, or not finite.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from tedi_core.bvh import BvhError, parse_bvh
+from tedi_core.checkpoint import TediModel
+from tedi_core.motion import Motion
+from tedi_core.primer import Primer, primer_from_bvh, primer_from_motion
+from tedi_core.rotations import quat_to_matrix
+from tedi_server.clips import ClipLibrary
+from tedi_server.errors import ApiError
+from tedi_server.schemas import FramesInput, MotionInput
+
+
+def motion_features(
+    given: MotionInput, model: TediModel, clips: ClipLibrary, max_frames: int, what: str
+) -> tuple[Primer, str]:
+    """(features at the model's fps, a display name) of `given`, or an ApiError."""
+    if given.clip is not None:
+        try:
+            primer = clips.get(given.clip)
+        except ValueError as err:
+            raise ApiError(422, str(err)) from err
+        if primer is None:
+            raise ApiError(404, f"no clip named {given.clip!r}; GET /clips lists them")
+        name = given.clip
+    elif given.bvh is not None:
+        try:
+            primer = primer_from_bvh(parse_bvh(given.bvh), model.skeleton, model.config.fps)
+        except BvhError as err:
+            raise ApiError(422, f"{what}: malformed BVH: {err}") from err
+        except ValueError as err:
+            raise ApiError(422, f"{what}: {err}") from err
+        name = "upload.bvh"
+    else:
+        assert given.frames is not None
+        primer = _from_frames(given.frames, model, what)
+        name = "upload.frames"
+    n = int(primer.features.shape[0])
+    if n > max_frames:
+        raise ApiError(
+            413,
+            f"{what} has {n} frames at {model.config.fps:g} fps, the limit is {max_frames}",
+            limit_frames=max_frames,
+        )
+    if not bool(torch.isfinite(primer.features).all()):
+        raise ApiError(422, f"{what} holds values that are not finite")
+    return primer, name
+
+
+def _from_frames(frames: FramesInput, model: TediModel, what: str) -> Primer:
+    skel = model.skeleton
+    n = len(frames.root)
+    if len(frames.rotations) != n:
+        raise ApiError(
+            422, f"{what}: {n} root positions but {len(frames.rotations)} rotation frames"
+        )
+    bad = [i for i, r in enumerate(frames.rotations) if len(r) != skel.num_joints]
+    if bad:
+        raise ApiError(
+            422,
+            f"{what}: frame {bad[0]} has {len(frames.rotations[bad[0]])} rotations, the model's "
+            f"skeleton has {skel.num_joints} joints (GET /skeleton)",
+        )
+    quats = torch.tensor(frames.rotations, dtype=torch.float64)  # (N, J, 4)
+    norms = quats.norm(dim=-1)
+    if bool((norms < 1e-6).any()):
+        raise ApiError(422, f"{what}: a rotation quaternion has zero length")
+    rotations = quat_to_matrix(quats / norms[..., None])
+    root = torch.tensor(frames.root, dtype=torch.float64)
+    motion = Motion(skel, rotations, root, frames.fps).resample(model.config.fps)
+    return primer_from_motion(motion)

@@ -1,0 +1,137 @@
+"""Request and response bodies of the REST API (they make the OpenAPI schema)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class FramesInput(Strict):
+    """Motion as frames, in the stream's own frame format (docs/protocol.md)."""
+
+    fps: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
+    root: list[tuple[Finite, Finite, Finite]] = Field(
+        min_length=1, description="per frame, the root joint's world position (x, y, z)"
+    )
+    rotations: list[list[tuple[Finite, Finite, Finite, Finite]]] = Field(
+        min_length=1,
+        description="per frame, every joint's local rotation as a quaternion (w, x, y, z)",
+    )
+
+
+class MotionInput(Strict):
+    """A clip given one way: a bundled clip's name, BVH text, or frames."""
+
+    clip: str | None = Field(None, description="name of a clip listed by GET /clips")
+    bvh: str | None = Field(None, description="BVH text of the model's skeleton, any fps")
+    frames: FramesInput | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> MotionInput:
+        given = [n for n in ("clip", "bvh", "frames") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of clip, bvh or frames (got {given or 'none'})")
+        return self
+
+
+class CreateSession(Strict):
+    seed: int | None = Field(None, ge=0, lt=2**63, description="random seed; unset: drawn")
+    frames_per_step: int = Field(1, description="frames per forward pass (as trained: 1, 2, 4)")
+    fps: float | None = Field(None, description="must be the model's fps when given")
+    primer: MotionInput | None = Field(None, description="the clip the stream continues")
+    snapshot: dict[str, Any] | None = Field(
+        None, description="a GET /sessions/{id}/snapshot body: continue that stream exactly"
+    )
+
+
+class SessionCreated(BaseModel):
+    id: str
+    token: str = Field(description="secret: send as 'Authorization: Bearer <token>' or ?token=")
+    seed: int
+    fps: float
+    frames_per_step: int
+    next_seq: int = Field(description="seq of the first frame a new client will receive")
+    stream: str = Field(description="WebSocket path of the frame stream")
+
+
+class PrimerSet(BaseModel):
+    starts_at: int = Field(description="seq of the first frame that continues the new primer")
+    primer_frames: int
+    guides_cancelled: int = Field(description="guides dropped with the old stream")
+
+
+class GuideInput(MotionInput):
+    frame: int = Field(description="session seq at which the guide's first frame plays")
+    turn: bool = Field(False, description="turn the clip about the vertical axis first")
+    heading: Finite = Field(0.0, description="radians, counter-clockwise from above (with turn)")
+
+
+class GuideOut(BaseModel):
+    id: int
+    name: str
+    start: int = Field(description="seq of the guide's first frame")
+    last: int = Field(description="seq of the guide's last frame")
+    state: Literal["scheduled", "playing", "done", "cancelled"]
+
+
+class TrajectoryInput(Strict):
+    start: int = Field(description="session seq of xz[0]")
+    xz: list[tuple[Finite, Finite]] = Field(min_length=1, description="root ground positions")
+    height: list[Finite] | None = Field(None, description="root heights, one per xz")
+
+
+class TrajectoryOut(BaseModel):
+    start: int
+    last: int
+
+
+class SessionStatus(BaseModel):
+    id: str
+    seed: int
+    fps: float
+    frames_per_step: int
+    next_seq: int = Field(description="seq of the next frame the engine generates")
+    oldest_seq: int = Field(description="oldest seq still kept for reconnecting clients")
+    earliest_schedulable: int = Field(description="first seq a guide or trajectory can reach")
+    clients: int
+    lookahead: int = Field(description="frames generated ahead of the leading client")
+    guides: list[GuideOut]
+    trajectory: TrajectoryOut | None
+    primer: str | None
+    idle_s: float
+
+
+class JointOut(BaseModel):
+    name: str
+    parent: int
+    offset: tuple[float, float, float]
+
+
+class SkeletonOut(BaseModel):
+    joints: list[JointOut]
+    root: int = Field(description="joint whose world position frames carry as 'root'")
+    fps: float
+    frames_per_step: list[int]
+    contacts: list[str]
+    up: Literal["y"] = "y"
+
+
+class ClipOut(BaseModel):
+    name: str
+    frames: int
+    seconds: float
+    source: Literal["bundled", "clips_dir"]
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    sessions: int
+    model_step: int
+    device: str

@@ -1,0 +1,185 @@
+"""One client-facing session: a rolling stream, its schedule, its recent frames and its watchers.
+
+Numbering. Session frames are numbered by `seq` from 0, gap-free for the session's life. The
+stream inside (tedi_core.sampler.Stream) numbers its own frames from 0 too; `offset` maps one
+to the other (seq = offset + stream frame). A new primer starts a new stream at the next
+unused seq, so the numbering never restarts.
+
+Threads. The engine's thread steps the stream and appends frames; the event loop reads frames
+and moves client cursors. Every change to the stream, the schedule or the ring happens under
+the engine's lock; cursors are plain ints written by the loop and only read by the engine.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import secrets
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from tedi_core.guidance import Controller
+from tedi_core.sampler import Stream
+from tedi_server.frames import Frame
+
+GuideState = Literal["scheduled", "playing", "done", "cancelled"]
+
+
+@dataclass
+class GuideRecord:
+    id: int
+    name: str
+    start: int  # session seq of the guide's first frame
+    stop: int  # one past its last frame
+    turn: bool
+    heading: float
+    cancelled: bool = False
+
+    def state(self, next_seq: int) -> GuideState:
+        if self.cancelled:
+            return "cancelled"
+        if next_seq >= self.stop:
+            return "done"
+        return "playing" if next_seq > self.start else "scheduled"
+
+
+@dataclass
+class ClientCursor:
+    """A watcher's position: the next seq it needs (it has everything before)."""
+
+    cursor: int
+    realtime: bool
+    connected_at: float = field(default_factory=time.monotonic)
+
+
+class Session:
+    def __init__(
+        self,
+        session_id: str,
+        seed: int,
+        frames_per_step: int,
+        fps: float,
+        stream: Stream,
+        controller: Controller,
+        history_frames: int,
+        primer_name: str | None = None,
+        next_seq: int = 0,
+    ) -> None:
+        self.id = session_id
+        self.token = secrets.token_urlsafe(24)
+        self.seed = seed
+        self.s = frames_per_step
+        self.fps = fps
+        self.stream = stream
+        self.controller = controller
+        self.offset = next_seq  # seq of the stream's frame 0
+        self.next_seq = next_seq  # seq of the next frame the engine will emit
+        self.origin = controller.origin.clone()  # root ground position before frame next_seq
+        self.primer_name = primer_name
+        self.ring: deque[Frame] = deque(maxlen=history_frames)
+        self.guides: dict[int, GuideRecord] = {}
+        self.guide_ids = itertools.count(1)
+        self.trajectory: tuple[int, int] | None = None  # (start, stop) seq of the newest one
+        self.clients: dict[int, ClientCursor] = {}
+        self.client_ids = itertools.count(1)
+        self.created = time.time()
+        self.last_active = time.monotonic()
+        self.closed = False
+        self.frames_delivered = 0
+        self._changed = asyncio.Event()
+
+    # -- frames -----------------------------------------------------------------------------
+    def wanted(self, lookahead: int) -> int:
+        """The engine generates while next_seq is below this: lookahead past the leading client."""
+        if not self.clients or self.closed:
+            return self.next_seq
+        return max(c.cursor for c in self.clients.values()) + lookahead
+
+    def append(self, frames: list[Frame], origin: Tensor) -> None:
+        """Engine thread, under the lock: new frames at next_seq.."""
+        self.ring.extend(frames)
+        self.next_seq += len(frames)
+        self.origin = origin
+
+    def oldest_seq(self) -> int:
+        return self.ring[0].seq if self.ring else self.next_seq
+
+    def frames_from(self, seq: int, limit: int) -> list[Frame]:
+        """Up to `limit` frames starting at `seq` (which must not have left the ring)."""
+        if not self.ring or seq >= self.next_seq:
+            return []
+        first = self.ring[0].seq
+        return list(itertools.islice(self.ring, seq - first, seq - first + limit))
+
+    # -- change notification (event loop side) ----------------------------------------------
+    def changed(self) -> asyncio.Event:
+        """An event set at the next change; take it before checking for frames."""
+        return self._changed
+
+    def notify(self) -> None:
+        """Event loop only (the engine calls it through call_soon_threadsafe)."""
+        event, self._changed = self._changed, asyncio.Event()
+        event.set()
+
+    # -- clients ----------------------------------------------------------------------------
+    def add_client(self, cursor: int, realtime: bool) -> int:
+        cid = next(self.client_ids)
+        self.clients[cid] = ClientCursor(cursor, realtime)
+        self.touch()
+        return cid
+
+    def remove_client(self, cid: int) -> None:
+        self.clients.pop(cid, None)
+        self.touch()
+
+    def touch(self) -> None:
+        self.last_active = time.monotonic()
+
+    def idle_for(self) -> float:
+        return 0.0 if self.clients else time.monotonic() - self.last_active
+
+    # -- schedule ---------------------------------------------------------------------------
+    def stream_frame(self, seq: int) -> int:
+        return seq - self.offset
+
+    def earliest_seq(self) -> int:
+        """The first seq a guide or trajectory sent now can still reach."""
+        return self.offset + self.controller.earliest_frame
+
+    def pending_guides(self) -> list[GuideRecord]:
+        return [
+            g for g in self.guides.values() if g.state(self.next_seq) in ("scheduled", "playing")
+        ]
+
+    def lookahead(self) -> int:
+        """Frames generated and not yet sent to the leading client."""
+        if not self.clients:
+            return 0
+        return self.next_seq - max(c.cursor for c in self.clients.values())
+
+    def warmup_left(self, steps: int) -> int:
+        return steps * self.s if self.next_seq == self.offset else 0
+
+    def history_seconds(self) -> float:
+        return 0.0 if not self.ring else len(self.ring) / self.fps
+
+    def __repr__(self) -> str:
+        return f"Session({self.id}, seq {self.next_seq}, {len(self.clients)} clients)"
+
+
+def new_session_id() -> str:
+    return secrets.token_hex(8)
+
+
+def history_frames(history_s: float, fps: float) -> int:
+    return max(1, math.ceil(history_s * fps))
+
+
+def root_origin(xz: Tensor | None) -> Tensor:
+    return torch.zeros(2) if xz is None else xz.detach().float().cpu()

@@ -1,0 +1,57 @@
+"""Every server setting, read from TEDI_* environment variables (pydantic-settings).
+
+The README's table of settings is this class: keep the two in step.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TEDI_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="address tedi-serve listens on")
+    port: int = Field(8000, ge=0, le=65535, description="port tedi-serve listens on (0: any free)")
+    model: str | None = Field(None, description="checkpoint file; unset: the bundled default")
+    device: str = Field("cpu", description="torch device of the engine: cpu, cuda, cuda:1, ...")
+    threads: int = Field(0, ge=0, description="torch CPU threads for the engine (0: torch's own)")
+    clips_dir: str | None = Field(
+        None, description="extra folder of BVH clips offered by name as primers and guides"
+    )
+    api_key: str | None = Field(
+        None, description="if set, POST /sessions needs it in the X-API-Key header"
+    )
+    max_sessions: int = Field(64, ge=1, description="live sessions at most (429 beyond)")
+    max_batch: int = Field(64, ge=1, description="streams in one forward pass at most")
+    session_ttl_s: float = Field(
+        600.0, gt=0, description="a session with no client and no request for this long expires"
+    )
+    lookahead_frames: int = Field(
+        8, ge=1, description="frames generated ahead of each client's position to absorb jitter"
+    )
+    history_s: float = Field(
+        20.0, gt=0, description="seconds of recent frames each session keeps for reconnection"
+    )
+    max_lag_s: float = Field(
+        10.0,
+        gt=0,
+        description="a client further behind the session's newest frame than this is closed "
+        "(close code 4008); must not exceed history_s",
+    )
+    warmup_steps: int = Field(
+        8, ge=1, description="forward passes that lower a new session's buffer to the staircase"
+    )
+    max_upload_bytes: int = Field(
+        4 * 1024 * 1024, ge=1024, description="largest request body (413 beyond)"
+    )
+    max_guide_frames: int = Field(900, ge=1, description="longest guide clip, in frames")
+    max_guides: int = Field(32, ge=1, description="pending guides per session at most")
+    max_primer_frames: int = Field(
+        9000, ge=1, description="longest primer, in frames after resampling"
+    )
+    max_message_bytes: int = Field(
+        64 * 1024, ge=1024, description="largest WebSocket message a client may send"
+    )
+    max_clients_per_session: int = Field(8, ge=1, description="WebSocket watchers per session")

@@ -1,0 +1,191 @@
+"""A session's complete state as JSON, and a session rebuilt from it (drain and move servers).
+
+The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
+pins), its schedule (guides, trajectory path, origin) and the session's counters, so a session
+made from it emits the frames the original would have emitted next, bit for bit, on any server
+running the same model (checked by the model's step and data fingerprint). Frames already
+emitted are not part of it: a client resumes from `next_seq`.
+"""
+
+from __future__ import annotations
+
+import base64
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from tedi_core.checkpoint import TediModel
+from tedi_core.guidance import Controller
+from tedi_core.sampler import RollingSampler, Stream
+from tedi_server.session import GuideRecord, Session
+
+FORMAT = "tedi-stream-session/1"
+
+
+def tensor_to_json(t: Tensor) -> dict[str, Any]:
+    arr = t.detach().cpu().contiguous().numpy()
+    return {
+        "dtype": str(arr.dtype),
+        "shape": list(arr.shape),
+        "data": base64.b64encode(arr.tobytes()).decode(),
+    }
+
+
+def tensor_from_json(data: Any, dtypes: tuple[str, ...]) -> Tensor:
+    if not isinstance(data, dict) or data.get("dtype") not in dtypes:
+        raise ValueError(f"expected a tensor of dtype {dtypes}")
+    shape = [int(x) for x in data["shape"]]
+    arr = np.frombuffer(base64.b64decode(data["data"], validate=True), dtype=data["dtype"])
+    return torch.from_numpy(arr.reshape(shape).copy())
+
+
+def model_identity(model: TediModel) -> dict[str, Any]:
+    return {"step": model.step, "fingerprint": model.metadata.get("data_fingerprint")}
+
+
+def take(session: Session, model: TediModel) -> dict[str, Any]:
+    """Call under the engine lock."""
+    st = session.stream
+    ctl = session.controller
+    return {
+        "format": FORMAT,
+        "model": model_identity(model),
+        "seed": session.seed,
+        "frames_per_step": session.s,
+        "fps": session.fps,
+        "offset": session.offset,
+        "next_seq": session.next_seq,
+        "origin": session.origin.tolist(),
+        "primer": session.primer_name,
+        "stream": {
+            "buffer": tensor_to_json(st.buffer),
+            "levels": tensor_to_json(st.levels),
+            "generator": tensor_to_json(st.generator.get_state()),
+            "head": st.head,
+            "pin_values": tensor_to_json(st.pin_values),
+            "pin_mask": tensor_to_json(st.pin_mask),
+            "pin_strict": tensor_to_json(st.pin_strict),
+            "pending": [
+                [frame, tensor_to_json(v), tensor_to_json(m), strict]
+                for frame, (v, m, strict) in sorted(st.pending.items())
+            ],
+            "warmup_stride": st.warmup_stride,
+        },
+        "controller": ctl.state(),
+        "guides": [
+            {
+                "id": g.id,
+                "name": g.name,
+                "start": g.start,
+                "stop": g.stop,
+                "turn": g.turn,
+                "heading": g.heading,
+                "cancelled": g.cancelled,
+            }
+            for g in session.guides.values()
+        ],
+        "trajectory": None if session.trajectory is None else list(session.trajectory),
+    }
+
+
+def restore(
+    data: dict[str, Any],
+    model: TediModel,
+    sampler: RollingSampler,
+    session_id: str,
+    history_frames: int,
+) -> Session:
+    """A session continuing the snapshot's stream. Raises ValueError on any mismatch."""
+    if data.get("format") != FORMAT:
+        raise ValueError(f"not a session snapshot (format must be {FORMAT!r})")
+    if data.get("model") != model_identity(model):
+        raise ValueError(
+            f"the snapshot was taken with another model ({data.get('model')}); "
+            f"this server runs {model_identity(model)}"
+        )
+    try:
+        return _restore(data, model, sampler, session_id, history_frames)
+    except (KeyError, TypeError, IndexError) as err:
+        raise ValueError(f"incomplete or malformed snapshot ({type(err).__name__}: {err})") from err
+
+
+def _restore(
+    data: dict[str, Any],
+    model: TediModel,
+    sampler: RollingSampler,
+    session_id: str,
+    history_frames: int,
+) -> Session:
+    c, k = sampler.channels, sampler.k
+    s = data["stream"]
+    floats, longs, bools = ("float32",), ("int64",), ("bool",)
+    buffer = tensor_from_json(s["buffer"], floats)
+    levels = tensor_from_json(s["levels"], longs)
+    pin_values = tensor_from_json(s["pin_values"], floats)
+    pin_mask = tensor_from_json(s["pin_mask"], bools)
+    pin_strict = tensor_from_json(s["pin_strict"], bools)
+    for name, t, shape in (
+        ("buffer", buffer, (c, k)),
+        ("levels", levels, (k,)),
+        ("pin_values", pin_values, (c, k)),
+        ("pin_mask", pin_mask, (c, k)),
+        ("pin_strict", pin_strict, (k,)),
+    ):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"snapshot {name} has shape {tuple(t.shape)}, expected {shape}")
+    if not bool(torch.isfinite(buffer).all()):
+        raise ValueError("snapshot buffer holds values that are not finite")
+    gen = torch.Generator(device=sampler.device)
+    gen.set_state(tensor_from_json(s["generator"], ("uint8",)))
+    device = sampler.device
+    pending = {
+        int(frame): (
+            tensor_from_json(v, floats).to(device),
+            tensor_from_json(m, bools).to(device),
+            bool(strict),
+        )
+        for frame, v, m, strict in s["pending"]
+    }
+    stream = Stream(
+        buffer=buffer.to(device),
+        levels=levels.to(device),
+        generator=gen,
+        head=int(s["head"]),
+        pin_values=pin_values.to(device),
+        pin_mask=pin_mask.to(device),
+        pin_strict=pin_strict.to(device),
+        pending=pending,
+        warmup_stride=int(s["warmup_stride"]),
+    )
+    controller = Controller(sampler, stream)
+    controller.load_state(data["controller"])
+    session = Session(
+        session_id,
+        int(data["seed"]),
+        int(data["frames_per_step"]),
+        float(data["fps"]),
+        stream,
+        controller,
+        history_frames,
+        primer_name=data.get("primer"),
+        next_seq=int(data["next_seq"]),
+    )
+    session.offset = int(data["offset"])
+    session.origin = torch.tensor(data["origin"], dtype=torch.float32)
+    for g in data["guides"]:
+        record = GuideRecord(
+            int(g["id"]),
+            str(g["name"]),
+            int(g["start"]),
+            int(g["stop"]),
+            bool(g["turn"]),
+            float(g["heading"]),
+            bool(g["cancelled"]),
+        )
+        session.guides[record.id] = record
+    session.guide_ids = iter(range(max(session.guides, default=0) + 1, 2**62))
+    traj = data["trajectory"]
+    session.trajectory = None if traj is None else (int(traj[0]), int(traj[1]))
+    return session

@@ -1,0 +1,199 @@
+"""The frame stream of a session over one WebSocket (docs/protocol.md, "Stream").
+
+    WS /sessions/{id}/stream?token=T&format=msgpack|json&positions=false&pace=realtime|fast
+                            &resume=SEQ
+
+The server sends a "hello" message, then one "frame" message per frame in seq order, with no
+gap: from `resume + 1` when given (the last seq the client saw), else from the session's next
+frame. `pace=realtime` sends each frame at its stream time against the wall clock (a client
+that falls behind gets the late frames at once); `pace=fast` sends as fast as the client reads.
+Generation follows the leading client (session.py), so a slow reader makes its session wait
+and loses nothing. Close codes are CLOSE_* below.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from typing import TYPE_CHECKING
+
+from fastapi import WebSocket, WebSocketDisconnect
+
+from tedi_server.frames import WireFormat, encode
+from tedi_server.session import Session
+
+if TYPE_CHECKING:
+    from tedi_server.app import ServerState
+
+CLOSE_GOING_AWAY = 1001  # the session was deleted or expired, or the server is stopping
+CLOSE_TOO_SLOW = 4008  # the client fell further behind than TEDI_MAX_LAG_S; resume to go on
+CLOSE_UNAUTHORIZED = 4401  # no token
+CLOSE_FORBIDDEN = 4403  # wrong token
+CLOSE_NOT_FOUND = 4404  # unknown session
+CLOSE_GONE = 4410  # the resume seq has left the history (the reason says the oldest kept)
+CLOSE_INVALID = 4422  # a bad query parameter (the reason says which)
+CLOSE_FULL = 4429  # the session has TEDI_MAX_CLIENTS_PER_SESSION watchers already
+
+BATCH = 64  # frames taken from the ring per wake-up
+
+
+async def serve_stream(
+    ws: WebSocket,
+    state: ServerState,
+    session_id: str,
+    token: str | None,
+    wire: str,
+    positions: bool,
+    pace: str,
+    resume: int | None,
+) -> None:
+    await ws.accept()
+    session = state.engine.sessions.get(session_id)
+    if session is None:
+        await ws.close(CLOSE_NOT_FOUND, f"unknown session {session_id}")
+        return
+    if token is None:
+        await ws.close(CLOSE_UNAUTHORIZED, "missing token (?token= or Authorization: Bearer)")
+        return
+    if not state.token_ok(session, token):
+        await ws.close(CLOSE_FORBIDDEN, "wrong token for this session")
+        return
+    if wire not in ("msgpack", "json") or pace not in ("realtime", "fast"):
+        await ws.close(CLOSE_INVALID, "format must be msgpack or json, pace realtime or fast")
+        return
+    if len(session.clients) >= state.settings.max_clients_per_session:
+        await ws.close(CLOSE_FULL, f"{len(session.clients)} clients watch this session already")
+        return
+    fmt: WireFormat = "msgpack" if wire == "msgpack" else "json"
+    with state.engine.lock:  # a consistent view of the ring while choosing the first seq
+        if resume is None:
+            cursor = session.next_seq
+        else:
+            cursor = resume + 1
+            oldest = session.oldest_seq()
+            if cursor < oldest or cursor > session.next_seq:
+                reason = (
+                    f"frame {cursor} is no longer kept (oldest {oldest})"
+                    if cursor < oldest
+                    else f"frame {cursor} was never generated (next {session.next_seq})"
+                )
+                cursor = -1
+        client = session.add_client(cursor, pace == "realtime") if cursor >= 0 else -1
+    if client < 0:
+        await ws.close(CLOSE_GONE, reason)
+        return
+    state.metrics.clients.inc()
+    state.engine.wake()
+    sender = asyncio.create_task(_send_frames(ws, state, session, client, fmt, positions, cursor))
+    reader = asyncio.create_task(_drain_incoming(ws, state))
+    watchdog = asyncio.create_task(_watch_lag(state, session, client))
+    tasks = (sender, reader, watchdog)
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        if watchdog in done and (why := watchdog.result()) is not None:
+            sender.cancel()  # it may be stuck on a full socket: close over it, or drop it
+            state.metrics.slow_clients.inc()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(ws.close(CLOSE_TOO_SLOW, why), timeout=1.0)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        session.remove_client(client)
+        state.metrics.clients.dec()
+        state.engine.wake()
+
+
+async def _send_frames(
+    ws: WebSocket,
+    state: ServerState,
+    session: Session,
+    client: int,
+    fmt: WireFormat,
+    positions: bool,
+    cursor: int,
+) -> None:
+    realtime = session.clients[client].realtime
+    await _send(ws, encode(_hello(session, cursor, fmt, positions), fmt))
+    clock_start: float | None = None
+    first_seq = cursor
+    while True:
+        changed = session.changed()
+        frames = session.frames_from(cursor, BATCH)
+        if not frames:
+            if session.closed:
+                await ws.close(CLOSE_GOING_AWAY, "session closed")
+                return
+            state.engine.wake()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(changed.wait(), timeout=1.0)
+            continue
+        for frame in frames:
+            if realtime:
+                if clock_start is None:
+                    clock_start, first_seq = time.monotonic(), frame.seq
+                delay = clock_start + (frame.seq - first_seq) / session.fps - time.monotonic()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+            await _send(ws, encode(frame.message(positions), fmt))
+            cursor = frame.seq + 1
+            session.clients[client].cursor = cursor
+            session.frames_delivered += 1
+            state.metrics.frames_sent.inc()
+            state.engine.wake()
+
+
+async def _watch_lag(state: ServerState, session: Session, client: int) -> str | None:
+    """Returns a close reason once the client is further behind than TEDI_MAX_LAG_S."""
+    max_lag = max(1, math.floor(state.settings.max_lag_s * session.fps))
+    while True:
+        await asyncio.sleep(0.25)
+        watcher = session.clients.get(client)
+        if watcher is None or session.closed:
+            return None
+        lag = session.next_seq - watcher.cursor
+        if lag > max_lag:
+            return (
+                f"fell {lag} frames behind (limit {max_lag}); "
+                f"reconnect with resume={watcher.cursor - 1}"
+            )
+
+
+async def _drain_incoming(ws: WebSocket, state: ServerState) -> None:
+    """Read (and ignore) client messages, so a disconnect is noticed; refuse oversize ones."""
+    limit = state.settings.max_message_bytes
+    try:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            size = len(message.get("bytes") or b"") + len((message.get("text") or "").encode())
+            if size > limit:
+                await ws.close(1009, f"message over {limit} bytes")
+                return
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+async def _send(ws: WebSocket, data: bytes | str) -> None:
+    if isinstance(data, bytes):
+        await ws.send_bytes(data)
+    else:
+        await ws.send_text(data)
+
+
+def _hello(session: Session, cursor: int, fmt: str, positions: bool) -> dict[str, object]:
+    return {
+        "type": "hello",
+        "session": session.id,
+        "fps": session.fps,
+        "frames_per_step": session.s,
+        "next_seq": cursor,
+        "format": fmt,
+        "positions": positions,
+        "protocol": 1,
+    }
