@@ -151,16 +151,22 @@ class Engine:
                     outputs = self.samplers[s].step([x.stream for x in batch])
                     self.metrics.step_seconds.observe(time.perf_counter() - started)
                     self.metrics.batch_size.observe(len(batch))
-                    for session, out in zip(batch, outputs, strict=True):
-                        if not out.emitted:
-                            continue
-                        frames, origin = decode_frames(
-                            self.model, out.frames, session.origin, session.next_seq, session.fps
-                        )
-                        session.append(frames, origin)
-                        self.frames_total += len(frames)
-                        self.metrics.frames.inc(len(frames))
+                    done = [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
+                    if not done:
+                        continue
+                    frames, origins = decode_frames(
+                        self.model,
+                        torch.stack([o.frames for _, o in done]),
+                        torch.stack([x.origin for x, _ in done]),
+                        [x.next_seq for x, _ in done],
+                        [x.fps for x, _ in done],
+                    )
+                    for (session, _), new, origin in zip(done, frames, origins, strict=True):
+                        session.append(new, origin)
                         changed.append(session)
+                    count = sum(len(f) for f in frames)
+                    self.frames_total += count
+                    self.metrics.frames.inc(count)
             self.ticks += 1
         loop = self._loop
         if loop is not None and changed:

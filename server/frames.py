@@ -20,7 +20,6 @@ from typing import Any, Literal
 
 import msgpack
 import numpy as np
-import torch
 from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
@@ -55,30 +54,34 @@ class Frame:
 
 
 def decode_frames(
-    model: TediModel, normalised: Tensor, origin: Tensor, first_seq: int, fps: float
-) -> tuple[list[Frame], Tensor]:
-    """Frames of normalised (N, C) features continuing from root ground position `origin` (2,).
+    model: TediModel, normalised: Tensor, origins: Tensor, first_seqs: list[int], fps: list[float]
+) -> tuple[list[list[Frame]], Tensor]:
+    """Frames of B streams' normalised (B, N, C) features, all decoded in one batch.
 
-    Returns the frames and the new origin: the last frame's root ground position.
+    origins (B, 2): each stream's root ground position before its first frame here. Returns
+    per stream its N frames, and the new origins (B, 2): the last frames' ground positions.
     """
     raw = model.normalizer.denormalize(normalised.detach().cpu().double())
-    rotations, root = decode(raw, model.skeleton, origin.double())
+    rotations, root = decode(raw, model.skeleton, origins.double())  # (B, N, J, 3, 3), (B, N, 3)
     _, positions = forward_kinematics(model.skeleton, rotations, root)
     quats = matrix_to_quat(rotations).float().numpy()
-    contacts = raw[:, model.layout.contacts].clamp(0, 1).float().numpy()
+    contacts = raw[..., model.layout.contacts].clamp(0, 1).float().numpy()
     root_np, pos_np = root.float().numpy(), positions.float().numpy()
     frames = [
-        Frame(
-            seq=first_seq + i,
-            t=(first_seq + i) / fps,
-            root=root_np[i],
-            rotations=quats[i],
-            contacts=contacts[i],
-            positions=pos_np[i],
-        )
-        for i in range(raw.shape[0])
+        [
+            Frame(
+                seq=first + i,
+                t=(first + i) / rate,
+                root=root_np[b, i],
+                rotations=quats[b, i],
+                contacts=contacts[b, i],
+                positions=pos_np[b, i],
+            )
+            for i in range(raw.shape[1])
+        ]
+        for b, (first, rate) in enumerate(zip(first_seqs, fps, strict=True))
     ]
-    return frames, root[-1, [0, 2]].float() if raw.shape[0] else origin
+    return frames, root[:, -1][:, [0, 2]].float()
 
 
 def encode(message: dict[str, Any], wire: WireFormat) -> bytes | str:
@@ -94,7 +97,3 @@ def decode_message(data: bytes | str) -> dict[str, Any]:
     if not isinstance(out, dict):
         raise ValueError("a message is a map")
     return out
-
-
-def origin_tensor(xz: Any) -> Tensor:
-    return torch.as_tensor(xz, dtype=torch.float32).reshape(2)

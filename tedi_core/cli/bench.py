@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_model(sub)
     _add_sampler(sub)
+    _add_server(sub)
     return parser
 
 
@@ -103,6 +104,43 @@ def _add_sampler(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(run=_run_sampler)
+
+
+def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "server",
+        help="start tedi-serve and N WebSocket clients on loopback; delivered fps, gaps, loss",
+        description="Start a tedi-serve process, time the raw batched sampler for N streams, "
+        "then run N realtime clients for --seconds (fps per session, inter-arrival gaps, lost "
+        "and duplicated frames, time to first frame, server CPU) and N as-fast-as-possible "
+        "clients (the server's frames/s against the raw sampler's: its overhead).",
+    )
+    p.add_argument("--sessions", type=int, default=8, help="concurrent sessions (default 8)")
+    p.add_argument("--seconds", type=float, default=20.0, help="realtime phase (default 20)")
+    p.add_argument("--fast-seconds", type=float, default=5.0, help="fast phase (default 5)")
+    p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads of the server (2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_run_server)
+
+
+def _run_server(args: argparse.Namespace) -> int:
+    from tedi_server.bench import bench_server  # the server package is optional to the core
+
+    report = bench_server(
+        args.sessions,
+        args.seconds,
+        args.checkpoint,
+        args.threads,
+        args.fast_seconds,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for key, value in report.items():
+            print(f"{key:>24}: {value}")
+    return 0
 
 
 def _run_sampler(args: argparse.Namespace) -> int:

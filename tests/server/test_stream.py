@@ -99,8 +99,9 @@ def test_the_stream_is_the_offline_generation_with_its_guide_and_trajectory(
         trajectory=Trajectory(60, torch.tensor(xz, dtype=torch.float64)),
         warmup_stride=engine.warmup_stride[2],
     )
-    expect, _ = decode_frames(model, model.normalizer.normalize(offline), torch.zeros(2), 0, 30.0)
-    for msg, want in zip(got, expect, strict=True):
+    normalised = model.normalizer.normalize(offline)[None]
+    expect, _ = decode_frames(model, normalised, torch.zeros(1, 2), [0], [30.0])
+    for msg, want in zip(got, expect[0], strict=True):
         assert msg["seq"] == want.seq
         torch.testing.assert_close(torch.tensor(msg["root"]), torch.from_numpy(want.root))
         torch.testing.assert_close(torch.tensor(msg["rotations"]), torch.from_numpy(want.rotations))

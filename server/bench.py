@@ -1,0 +1,226 @@
+"""`tedi-bench server`: a real server process and N WebSocket clients on loopback.
+
+Phases, in one run:
+1. raw: RollingSampler.step on N streams in this process (the server is up and idle), the
+   batched sampler's frames/s: what the engine could deliver with no server around it;
+2. realtime: N clients create a session each at once and read `pace=realtime` for S seconds:
+   delivered fps per session, inter-arrival gaps, lost and duplicated frames, time from
+   POST /sessions to the first frame, and the server process's CPU;
+3. fast: N new sessions read `pace=fast` for a few seconds: the engine's frames/s through the
+   whole server (decode, encode, WebSocket), against phase 1: overhead = 1 - fast / raw.
+The clients run on the same machine and take CPU from the server: the figures are for this
+box as a whole, which is what a one-machine deployment sees.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import httpx
+import numpy as np
+from websockets.asyncio.client import connect
+
+from tedi_core.bench.sampler import bench_sampler
+from tedi_core.checkpoint import load_model
+from tedi_server.frames import decode_message
+
+TARGETS = {  # at 8 sessions on the 2-core CPU (issue 5)
+    "gap_ms_p99": 50.0,
+    "first_frame_ms_p50": 200.0,
+    "overhead_ratio": 0.10,
+}
+
+
+@dataclass
+class ClientLog:
+    created: float = 0.0
+    arrivals: list[float] = field(default_factory=list)
+    seqs: list[int] = field(default_factory=list)
+    error: str | None = None
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a process (Linux /proc), None elsewhere."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def _client(
+    url: str, ws_url: str, pace: str, seconds: float, seed: int, log: ClientLog
+) -> None:
+    try:
+        async with httpx.AsyncClient(base_url=url, timeout=30) as http:
+            log.created = time.perf_counter()
+            r = await http.post("/sessions", json={"seed": seed})
+            r.raise_for_status()
+            s = r.json()
+            stream = f"{ws_url}{s['stream']}?token={s['token']}&pace={pace}"
+            async with connect(stream, max_queue=64) as ws:
+                await ws.recv()  # hello
+                end: float | None = None
+                while end is None or time.perf_counter() < end:
+                    msg = decode_message(await ws.recv())
+                    now = time.perf_counter()
+                    if end is None:
+                        end = now + seconds
+                    log.arrivals.append(now)
+                    log.seqs.append(int(msg["seq"]))
+            await http.delete(
+                f"/sessions/{s['id']}", headers={"Authorization": f"Bearer {s['token']}"}
+            )
+    except Exception as err:  # reported, not raised: one failed client must not hide the rest
+        log.error = f"{type(err).__name__}: {err}"
+
+
+async def _phase(url: str, sessions: int, pace: str, seconds: float) -> list[ClientLog]:
+    ws_url = "ws" + url[4:]
+    logs = [ClientLog() for _ in range(sessions)]
+    await asyncio.gather(
+        *(_client(url, ws_url, pace, seconds, i, log) for i, log in enumerate(logs))
+    )
+    return logs
+
+
+def _lost_and_duplicated(seqs: list[int]) -> tuple[int, int]:
+    if not seqs:
+        return 0, 0
+    expected = seqs[-1] - seqs[0] + 1
+    unique = len(set(seqs))
+    return expected - unique, len(seqs) - unique
+
+
+def bench_server(
+    sessions: int,
+    seconds: float,
+    checkpoint: str | None = None,
+    threads: int = 2,
+    fast_seconds: float = 5.0,
+    log: Any = print,
+) -> dict[str, Any]:
+    if sessions < 1 or seconds <= 0:
+        raise ValueError("--sessions and --seconds must be positive")
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "TEDI_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+    if checkpoint is not None:
+        env["TEDI_MODEL"] = checkpoint
+    env.setdefault("TEDI_MAX_SESSIONS", str(max(64, 2 * sessions)))
+    cmd = [sys.executable, "-m", "tedi_server.cli", "--port", str(port), "--log-level", "warning"]
+    with tempfile.TemporaryFile() as errlog:
+        server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=errlog)
+        try:
+            _wait_healthy(url, server, errlog)
+            raw, realtime, fast, cpu = _measure(
+                url, server.pid, sessions, seconds, fast_seconds, checkpoint, threads, log
+            )
+        finally:
+            server.terminate()
+            try:
+                server.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                server.kill()
+    errors = [x.error for x in realtime + fast if x.error]
+    if errors:
+        raise RuntimeError(f"{len(errors)} clients failed, first: {errors[0]}")
+    fps = [
+        (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
+        for x in realtime
+        if len(x.arrivals) > 1
+    ]
+    gaps = np.concatenate([np.diff(x.arrivals) for x in realtime]) * 1e3
+    first = [(x.arrivals[0] - x.created) * 1e3 for x in realtime]
+    lost = sum(_lost_and_duplicated(x.seqs)[0] for x in realtime + fast)
+    dup = sum(_lost_and_duplicated(x.seqs)[1] for x in realtime + fast)
+    fast_total = sum(
+        (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
+        for x in fast
+        if len(x.arrivals) > 1
+    )
+    report: dict[str, Any] = {
+        "sessions": sessions,
+        "seconds": seconds,
+        "threads": threads,
+        "frames_per_step": 1,
+        "fps_per_session_min": round(min(fps), 2),
+        "fps_per_session_median": round(statistics.median(fps), 2),
+        "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
+        "gap_ms_p99": round(float(np.percentile(gaps, 99)), 2),
+        "gap_ms_max": round(float(gaps.max()), 2),
+        "lost": lost,
+        "duplicated": dup,
+        "first_frame_ms_p50": round(statistics.median(first), 1),
+        "first_frame_ms_max": round(max(first), 1),
+        "server_cpu_percent": None if cpu is None else round(cpu, 1),
+        "engine_fps_fast": round(fast_total, 1),
+        "sampler_fps_raw": round(raw, 1),
+        "overhead_ratio": round(1 - fast_total / raw, 3),
+    }
+    report["targets"] = {
+        "fps_per_session_min >= 29": min(fps) >= 29.0,
+        "gap_ms_p99 < 50": float(np.percentile(gaps, 99)) < TARGETS["gap_ms_p99"],
+        "lost == 0": lost == 0,
+        "first_frame_ms_p50 < 200": statistics.median(first) < TARGETS["first_frame_ms_p50"],
+        "overhead_ratio < 0.10": 1 - fast_total / raw < TARGETS["overhead_ratio"],
+    }
+    return report
+
+
+def _measure(
+    url: str,
+    pid: int,
+    sessions: int,
+    seconds: float,
+    fast_seconds: float,
+    checkpoint: str | None,
+    threads: int,
+    log: Any,
+) -> tuple[float, list[ClientLog], list[ClientLog], float | None]:
+    log(f"server up on {url} (pid {pid}); raw sampler, {sessions} streams")
+    import torch  # the raw phase runs here, with the server's thread count
+
+    torch.set_num_threads(threads)
+    model = load_model(checkpoint)
+    raw = bench_sampler(model, [sessions], [1], steps=30)[0].frames_per_s_total
+    log(f"realtime phase: {sessions} sessions for {seconds:g} s")
+    cpu0, t0 = cpu_seconds(pid), time.perf_counter()
+    realtime = asyncio.run(_phase(url, sessions, "realtime", seconds))
+    cpu1, t1 = cpu_seconds(pid), time.perf_counter()
+    log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
+    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds))
+    cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
+    return raw, realtime, fast, cpu
+
+
+def _wait_healthy(url: str, server: subprocess.Popen[bytes], errlog: IO[bytes]) -> None:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            errlog.seek(0)
+            err = errlog.read().decode(errors="replace")
+            raise RuntimeError(f"the server exited with {server.returncode}: {err[-2000:]}")
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError("the server did not answer /healthz within 120 s")
