@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from typing import Any
 
+import httpx
 import pytest
 import torch
 from websockets.exceptions import ConnectionClosed
@@ -14,9 +16,14 @@ from websockets.sync.client import ClientConnection, connect
 from tedi_core.bvh import format_bvh
 from tedi_core.generate import generate_features
 from tedi_core.guidance import Guide, Trajectory
-from tedi_core.primer import primer_from_bvh
+from tedi_core.motion import Motion
+from tedi_core.primer import primer_from_bvh, primer_from_motion
+from tedi_core.rotations import quat_to_matrix
+from tedi_server.app import create_app
 from tedi_server.frames import decode_frames, decode_message
-from tests.server.conftest import LiveServer, make_server
+from tedi_server.settings import Settings
+from tests.core.test_guidance import SnapDenoiser
+from tests.server.conftest import LiveServer, make_server, run_server, tiny_model
 from tests.synthetic import synthetic_clip
 
 
@@ -213,3 +220,42 @@ def test_a_deleted_session_closes_its_stream(live: LiveServer) -> None:
         with pytest.raises(ConnectionClosed) as closed:
             frames(ws, 10_000)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1001
+
+
+def test_a_guide_arrives_exactly_at_its_promised_frames() -> None:
+    """With a denoiser that reads back what the buffer holds (SnapDenoiser, see
+    tests/core/test_guidance.py), every frame of a guide sent as JSON frames reaches the client
+    exactly, placed where the stream is: same rotations, per-frame root displacement, height."""
+    gen = torch.Generator().manual_seed(0)
+    quats = torch.nn.functional.normalize(torch.randn(8, 7, 4, generator=gen), dim=-1)
+    root = torch.randn(8, 3, generator=gen) * 30 + torch.tensor([0.0, 90.0, 0.0])
+    model = tiny_model()
+    guide = primer_from_motion(
+        Motion(model.skeleton, quat_to_matrix(quats.double()), root.double(), 30.0)
+    ).features
+    poses = torch.cat([torch.zeros(1, guide.shape[1]), model.normalizer.normalize(guide)])
+    x0_target = dataclasses.replace(model.config, target="x0")  # the snap predicts x0 itself
+    snap = dataclasses.replace(model, config=x0_target, network=SnapDenoiser(poses))
+    app = create_app(Settings(), snap)
+    for url in run_server(app):
+        with httpx.Client(base_url=url, timeout=10) as http:
+            live = LiveServer(url, app, http)
+            s = live.create(seed=0)
+            clip = {"fps": 30, "root": root.tolist(), "rotations": quats.tolist()}
+            r = http.post(
+                f"/sessions/{s['id']}/guides",
+                headers=live.auth(s),
+                json={"frame": 20, "frames": clip},
+            )
+            assert r.status_code == 201 and (r.json()["start"], r.json()["last"]) == (20, 27)
+            with connect(live.stream_url(s, pace="fast")) as ws:
+                hello(ws)
+                got = frames(ws, 32)
+    before = torch.tensor([got[19]["root"][0], got[19]["root"][2]])  # where the stream is
+    placed, _ = decode_frames(
+        snap, model.normalizer.normalize(guide)[None], before[None], [20], [30.0]
+    )
+    for msg, want in zip(got[20:28], placed[0], strict=True):
+        assert msg["seq"] == want.seq
+        torch.testing.assert_close(torch.tensor(msg["rotations"]), torch.from_numpy(want.rotations))
+        torch.testing.assert_close(torch.tensor(msg["root"]), torch.from_numpy(want.root))
