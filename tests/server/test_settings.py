@@ -1,0 +1,28 @@
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from tedi_server.settings import Settings
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def test_the_readme_documents_every_setting_with_its_default() -> None:
+    table = dict(re.findall(r"^\| `TEDI_(\w+)` \| `([^`]*)` \|", README.read_text(), re.M))
+    fields = Settings.model_fields
+    assert set(table) == {name.upper() for name in fields}
+    for name, field in fields.items():
+        assert table[name.upper()] == str(field.default), name
+
+
+def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TEDI_MAX_SESSIONS", "3")
+    monkeypatch.setenv("TEDI_DEVICE", "cuda")
+    s = Settings()
+    assert s.max_sessions == 3 and s.device == "cuda"
+    monkeypatch.setenv("TEDI_PORT", "-1")
+    with pytest.raises(ValueError, match="port"):
+        Settings()
