@@ -96,9 +96,15 @@ class Session:
 
     # -- frames -----------------------------------------------------------------------------
     def wanted(self, lookahead: int) -> int:
-        """The engine generates while next_seq is below this: lookahead past the leading client."""
-        if not self.clients or self.closed:
+        """The engine generates while next_seq is below this: lookahead past the leading client.
+
+        With no client, a new stream is still warmed up to its first frame, so that the first
+        client gets it at once; beyond that nothing is generated for nobody.
+        """
+        if self.closed:
             return self.next_seq
+        if not self.clients:
+            return self.offset + 1 if self.next_seq == self.offset else self.next_seq
         return max(c.cursor for c in self.clients.values()) + lookahead
 
     def append(self, frames: list[Frame], origin: Tensor) -> None:

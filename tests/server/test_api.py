@@ -74,7 +74,10 @@ def test_session_status_guides_list_and_cancel(live: LiveServer) -> None:
     )
     assert g.status_code == 201
     status = live.http.get(f"/sessions/{sid}", headers=auth).json()
-    assert status["guides"][0]["start"] == 30 and status["earliest_schedulable"] == 5
+    assert status["guides"][0]["start"] == 30 and status["earliest_schedulable"] in (
+        5,
+        6,
+    )  # 6 once frame 0 is made
     assert live.http.get(f"/sessions/{sid}/guides", headers=auth).json()[0]["state"] == "scheduled"
     c = live.http.delete(f"/sessions/{sid}/guides/{g.json()['id']}", headers=auth)
     assert c.status_code == 200 and c.json()["state"] == "cancelled"
