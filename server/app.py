@@ -21,7 +21,9 @@ from fastapi import Depends, FastAPI, Header, Query, Request, Response, WebSocke
 from fastapi.responses import PlainTextResponse
 
 from tedi_core.checkpoint import TediModel, load_model
-from tedi_core.guidance import Guide, ScheduleError, Trajectory
+from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
+from tedi_core.primer import Primer
+from tedi_core.sampler import Stream
 from tedi_server import errors, snapshot
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
@@ -186,7 +188,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 session = snapshot.restore(
                     body.snapshot, model, engine.samplers[s], session_id, state.history(fps)
                 )
-            except ValueError as err:
+            except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
                 raise ApiError(422, f"snapshot refused: {err}") from err
         else:
             if body.frames_per_step not in engine.samplers:
@@ -201,9 +203,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 primer, name = motion_features(
                     body.primer, model, state.clips, settings.max_primer_frames, "primer"
                 )
-            stream, controller = await asyncio.to_thread(
-                engine.new_stream, seed, body.frames_per_step, primer
-            )
+            stream, controller = await _new_stream(engine, seed, body.frames_per_step, primer)
             session = Session(
                 session_id,
                 seed,
@@ -370,9 +370,9 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         session_id: str,
         token: str | None = None,
         format: str = "msgpack",
-        positions: bool = False,
+        positions: str = "false",
         pace: str = "realtime",
-        resume: int | None = None,
+        resume: str | None = None,
     ) -> None:
         header = ws.headers.get("authorization")
         if token is None and header is not None and header.lower().startswith("bearer "):
@@ -447,7 +447,7 @@ def _status(session: Session) -> SessionStatus:
         guides=[_guide_out(g, session) for g in session.pending_guides()],
         trajectory=None if traj is None else TrajectoryOut(start=traj[0], last=traj[1] - 1),
         primer=session.primer_name,
-        idle_s=round(session.idle_for(), 3),
+        idle_s=round(session.idle_before, 3),
     )
 
 
@@ -466,6 +466,15 @@ def _in_seq(message: str, session: Session) -> str:
     if session.offset == 0:
         return message
     return f"{message} (stream frames; add {session.offset} for session seq)"
+
+
+async def _new_stream(
+    engine: Engine, seed: int, s: int, primer: Primer | None
+) -> tuple[Stream, Controller]:
+    try:
+        return await asyncio.to_thread(engine.new_stream, seed, s, primer)
+    except ValueError as err:  # a primer the sampler cannot start from
+        raise ApiError(422, f"primer refused: {err}") from err
 
 
 def _close(state: ServerState, session_id: str) -> None:

@@ -29,6 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, help="torch CPU threads (TEDI_THREADS)")
     parser.add_argument("--clips-dir", help="extra folder of BVH clips (TEDI_CLIPS_DIR)")
     parser.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
+    parser.add_argument(
+        "--access-log",
+        action="store_true",
+        help="log every request (off by default: browser WebSocket URLs carry session tokens)",
+    )
     args = parser.parse_args(argv)
     overrides = {
         k: v
@@ -62,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         port=settings.port,
         log_level=args.log_level,
         ws="websockets-sansio",
+        access_log=args.access_log,
     )
     return 0
 

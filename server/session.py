@@ -80,6 +80,7 @@ class Session:
         self.controller = controller
         self.offset = next_seq  # seq of the stream's frame 0
         self.next_seq = next_seq  # seq of the next frame the engine will emit
+        self.sent_seq = next_seq  # every frame before this has been sent to some client
         self.origin = controller.origin.clone()  # root ground position before frame next_seq
         self.primer_name = primer_name
         self.ring: deque[Frame] = deque(maxlen=history_frames)
@@ -91,6 +92,7 @@ class Session:
         self.created = time.time()
         self.last_active = time.monotonic()
         self.closed = False
+        self.idle_before = 0.0  # idle time before the latest request (what status reports)
         self.frames_delivered = 0
         self._changed = asyncio.Event()
 
@@ -145,7 +147,12 @@ class Session:
         self.touch()
 
     def touch(self) -> None:
+        self.idle_before = self.idle_for()
         self.last_active = time.monotonic()
+
+    def live_seq(self) -> int:
+        """Where a client that does not resume starts: the first frame no client has had."""
+        return max(self.sent_seq, self.oldest_seq())
 
     def idle_for(self) -> float:
         return 0.0 if self.clients else time.monotonic() - self.last_active

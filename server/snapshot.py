@@ -107,7 +107,7 @@ def restore(
         )
     try:
         return _restore(data, model, sampler, session_id, history_frames)
-    except (KeyError, TypeError, IndexError) as err:
+    except (KeyError, TypeError, IndexError, RuntimeError) as err:
         raise ValueError(f"incomplete or malformed snapshot ({type(err).__name__}: {err})") from err
 
 

@@ -27,7 +27,7 @@ from tedi_server.session import Session
 if TYPE_CHECKING:
     from tedi_server.app import ServerState
 
-CLOSE_GOING_AWAY = 1001  # the session was deleted or expired, or the server is stopping
+CLOSE_GOING_AWAY = 1001  # the session was deleted or expired (uvicorn sends 1012 at shutdown)
 CLOSE_TOO_SLOW = 4008  # the client fell further behind than TEDI_MAX_LAG_S; resume to go on
 CLOSE_UNAUTHORIZED = 4401  # no token
 CLOSE_FORBIDDEN = 4403  # wrong token
@@ -37,6 +37,7 @@ CLOSE_INVALID = 4422  # a bad query parameter (the reason says which)
 CLOSE_FULL = 4429  # the session has TEDI_MAX_CLIENTS_PER_SESSION watchers already
 
 BATCH = 64  # frames taken from the ring per wake-up
+BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
 async def serve_stream(
@@ -45,9 +46,9 @@ async def serve_stream(
     session_id: str,
     token: str | None,
     wire: str,
-    positions: bool,
+    positions_arg: str,
     pace: str,
-    resume: int | None,
+    resume_arg: str | None,
 ) -> None:
     await ws.accept()
     session = state.engine.sessions.get(session_id)
@@ -63,13 +64,22 @@ async def serve_stream(
     if wire not in ("msgpack", "json") or pace not in ("realtime", "fast"):
         await ws.close(CLOSE_INVALID, "format must be msgpack or json, pace realtime or fast")
         return
+    if positions_arg.lower() not in BOOLEANS:
+        await ws.close(CLOSE_INVALID, "positions must be true or false")
+        return
+    positions = BOOLEANS[positions_arg.lower()]
+    try:
+        resume = None if resume_arg is None else int(resume_arg)
+    except ValueError:
+        await ws.close(CLOSE_INVALID, "resume must be an integer: the last seq received")
+        return
     if len(session.clients) >= state.settings.max_clients_per_session:
         await ws.close(CLOSE_FULL, f"{len(session.clients)} clients watch this session already")
         return
     fmt: WireFormat = "msgpack" if wire == "msgpack" else "json"
     with state.engine.lock:  # a consistent view of the ring while choosing the first seq
         if resume is None:
-            cursor = session.next_seq
+            cursor = session.live_seq()
         else:
             cursor = resume + 1
             oldest = session.oldest_seq()
@@ -119,8 +129,10 @@ async def _send_frames(
 ) -> None:
     realtime = session.clients[client].realtime
     await _send(ws, encode(_hello(session, cursor, fmt, positions), fmt))
+    # Pacing: frames before the live point (a resume's backlog) go at once; from there on each
+    # frame goes at its stream time, counted from when the client reached the live point.
+    live = session.live_seq()
     clock_start: float | None = None
-    first_seq = cursor
     while True:
         changed = session.changed()
         frames = session.frames_from(cursor, BATCH)
@@ -133,15 +145,16 @@ async def _send_frames(
                 await asyncio.wait_for(changed.wait(), timeout=1.0)
             continue
         for frame in frames:
-            if realtime:
+            if realtime and frame.seq >= live:
                 if clock_start is None:
-                    clock_start, first_seq = time.monotonic(), frame.seq
-                delay = clock_start + (frame.seq - first_seq) / session.fps - time.monotonic()
+                    clock_start = time.monotonic() - (frame.seq - live) / session.fps
+                delay = clock_start + (frame.seq - live) / session.fps - time.monotonic()
                 if delay > 0:
                     await asyncio.sleep(delay)
             await _send(ws, encode(frame.message(positions), fmt))
             cursor = frame.seq + 1
             session.clients[client].cursor = cursor
+            session.sent_seq = max(session.sent_seq, cursor)
             session.frames_delivered += 1
             state.metrics.frames_sent.inc()
             state.engine.wake()

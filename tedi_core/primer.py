@@ -25,13 +25,13 @@ def primer_from_bvh(bvh: Bvh, skeleton: Skeleton, fps: float) -> Primer:
         missing = sorted(set(skeleton.names) - set(bvh.names))
         extra = sorted(set(bvh.names) - set(skeleton.names))
         raise ValueError(
-            "the primer's skeleton is not the model's: "
+            "the clip's skeleton is not the model's: "
             f"missing joints {missing[:5]}, unknown joints {extra[:5]}"
             if missing or extra
-            else "the primer's joints are in another order than the model's"
+            else "the clip's joints are in another order than the model's"
         )
     if tuple(int(p) for p in bvh.parents) != skeleton.parents:
-        raise ValueError("the primer's hierarchy differs from the model's skeleton")
+        raise ValueError("the clip's hierarchy differs from the model's skeleton")
     motion = Motion.from_bvh(bvh, skeleton.root).resample(fps)
     return primer_from_motion(Motion(skeleton, motion.rotations, motion.root_positions, fps))
 

@@ -145,6 +145,12 @@ def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) ->
         error(live.http.put(f"/sessions/{sid}/primer", headers=auth, json={"bvh": huge}), 413)
         error(live.http.post("/sessions", json={"frames_per_step": 3}), 422)
         error(live.http.post("/sessions", json={"fps": 60}), 422)
+        two = {"bvh": guide_bvh(2)}  # shorter than one step of 4 frames
+        assert "primer" in str(
+            error(live.http.post("/sessions", json={"frames_per_step": 4, "primer": two}), 422)[
+                "message"
+            ]
+        )
         error(live.http.post("/sessions", json={"snapshot": {"format": "nope"}}), 422)
         more = frames(ws, 40)
     seqs = [m["seq"] for m in seen + more]

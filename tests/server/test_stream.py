@@ -204,6 +204,8 @@ def test_websocket_refusals_have_their_close_codes(live: LiveServer) -> None:
         f"{live.ws_url}{s['stream']}?token=wrong": 4403,
         live.stream_url(s, resume=10_000): 4410,
         live.stream_url(s, format="xml"): 4422,
+        live.stream_url(s, resume="abc"): 4422,
+        live.stream_url(s, positions="maybe"): 4422,
     }
     for url, code in cases.items():
         with connect(url) as ws, pytest.raises(ConnectionClosed) as closed:
