@@ -14,11 +14,14 @@ import logging
 import secrets
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import torch
 from fastapi import Depends, FastAPI, Header, Query, Request, Response, WebSocket
 from fastapi.responses import PlainTextResponse
+from fastapi.staticfiles import StaticFiles
 
 from tedi_core.checkpoint import TediModel, load_model
 from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
@@ -114,6 +117,8 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
     _routes(app, state)
+    viewer = Path(str(resources.files("tedi_viewer")))
+    app.mount("/viewer", StaticFiles(directory=viewer, html=True), name="viewer")
     return app
 
 

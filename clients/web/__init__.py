@@ -1,0 +1,1 @@
+"""The browser viewer: static files served by tedi-serve at /viewer (see index.html)."""
