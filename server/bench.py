@@ -65,15 +65,15 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 async def _client(
-    url: str, ws_url: str, pace: str, seconds: float, seed: int, log: ClientLog
+    url: str, ws_url: str, pace: str, seconds: float, seed: int, s: int, log: ClientLog
 ) -> None:
     try:
         async with httpx.AsyncClient(base_url=url, timeout=30) as http:
             log.created = time.perf_counter()
-            r = await http.post("/sessions", json={"seed": seed})
+            r = await http.post("/sessions", json={"seed": seed, "frames_per_step": s})
             r.raise_for_status()
-            s = r.json()
-            stream = f"{ws_url}{s['stream']}?token={s['token']}&pace={pace}"
+            made = r.json()
+            stream = f"{ws_url}{made['stream']}?token={made['token']}&pace={pace}"
             async with connect(stream, max_queue=64) as ws:
                 await ws.recv()  # hello
                 end: float | None = None
@@ -85,17 +85,17 @@ async def _client(
                     log.arrivals.append(now)
                     log.seqs.append(int(msg["seq"]))
             await http.delete(
-                f"/sessions/{s['id']}", headers={"Authorization": f"Bearer {s['token']}"}
+                f"/sessions/{made['id']}", headers={"Authorization": f"Bearer {made['token']}"}
             )
     except Exception as err:  # reported, not raised: one failed client must not hide the rest
         log.error = f"{type(err).__name__}: {err}"
 
 
-async def _phase(url: str, sessions: int, pace: str, seconds: float) -> list[ClientLog]:
+async def _phase(url: str, sessions: int, pace: str, seconds: float, s: int) -> list[ClientLog]:
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
     await asyncio.gather(
-        *(_client(url, ws_url, pace, seconds, i, log) for i, log in enumerate(logs))
+        *(_client(url, ws_url, pace, seconds, i, s, log) for i, log in enumerate(logs))
     )
     return logs
 
@@ -115,6 +115,7 @@ def bench_server(
     threads: int = 2,
     fast_seconds: float = 5.0,
     log: Any = print,
+    frames_per_step: int = 1,
 ) -> dict[str, Any]:
     if sessions < 1 or seconds <= 0:
         raise ValueError("--sessions and --seconds must be positive")
@@ -130,7 +131,15 @@ def bench_server(
         try:
             _wait_healthy(url, server, errlog)
             raw, realtime, fast, cpu = _measure(
-                url, server.pid, sessions, seconds, fast_seconds, checkpoint, threads, log
+                url,
+                server.pid,
+                sessions,
+                seconds,
+                fast_seconds,
+                checkpoint,
+                threads,
+                log,
+                frames_per_step,
             )
         finally:
             server.terminate()
@@ -159,7 +168,7 @@ def bench_server(
         "sessions": sessions,
         "seconds": seconds,
         "threads": threads,
-        "frames_per_step": 1,
+        "frames_per_step": frames_per_step,
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
         "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
@@ -193,19 +202,20 @@ def _measure(
     checkpoint: str | None,
     threads: int,
     log: Any,
+    s: int,
 ) -> tuple[float, list[ClientLog], list[ClientLog], float | None]:
     log(f"server up on {url} (pid {pid}); raw sampler, {sessions} streams")
     import torch  # the raw phase runs here, with the server's thread count
 
     torch.set_num_threads(threads)
     model = load_model(checkpoint)
-    raw = bench_sampler(model, [sessions], [1], steps=30)[0].frames_per_s_total
+    raw = bench_sampler(model, [sessions], [s], steps=30)[0].frames_per_s_total
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
-    realtime = asyncio.run(_phase(url, sessions, "realtime", seconds))
+    realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s))
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
-    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds))
+    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
     return raw, realtime, fast, cpu
 

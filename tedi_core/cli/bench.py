@@ -120,6 +120,9 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p.add_argument("--fast-seconds", type=float, default=5.0, help="fast phase (default 5)")
     p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
     p.add_argument("--threads", type=int, default=2, help="torch threads of the server (2)")
+    p.add_argument(
+        "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
 
@@ -134,6 +137,7 @@ def _run_server(args: argparse.Namespace) -> int:
         args.threads,
         args.fast_seconds,
         log=lambda m: print(m, file=sys.stderr, flush=True),
+        frames_per_step=args.frames_per_step,
     )
     if args.json:
         print(json.dumps(report, indent=2))
