@@ -21,7 +21,6 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Literal
 
-import torch
 from torch import Tensor
 
 from tedi_core.guidance import Controller
@@ -93,7 +92,6 @@ class Session:
         self.last_active = time.monotonic()
         self.closed = False
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
-        self.frames_delivered = 0
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------
@@ -176,12 +174,6 @@ class Session:
             return 0
         return self.next_seq - max(c.cursor for c in self.clients.values())
 
-    def warmup_left(self, steps: int) -> int:
-        return steps * self.s if self.next_seq == self.offset else 0
-
-    def history_seconds(self) -> float:
-        return 0.0 if not self.ring else len(self.ring) / self.fps
-
     def __repr__(self) -> str:
         return f"Session({self.id}, seq {self.next_seq}, {len(self.clients)} clients)"
 
@@ -193,6 +185,3 @@ def new_session_id() -> str:
 def history_frames(history_s: float, fps: float) -> int:
     return max(1, math.ceil(history_s * fps))
 
-
-def root_origin(xz: Tensor | None) -> Tensor:
-    return torch.zeros(2) if xz is None else xz.detach().float().cpu()

@@ -155,7 +155,6 @@ async def _send_frames(
             cursor = frame.seq + 1
             session.clients[client].cursor = cursor
             session.sent_seq = max(session.sent_seq, cursor)
-            session.frames_delivered += 1
             state.metrics.frames_sent.inc()
             state.engine.wake()
 
