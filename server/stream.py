@@ -166,7 +166,7 @@ async def _watch_lag(state: ServerState, session: Session, client: int) -> str |
         await asyncio.sleep(0.25)
         watcher = session.clients.get(client)
         if watcher is None or session.closed:
-            return None
+            continue  # the sender ends the stream (and sends its close) when the session ends
         lag = session.next_seq - watcher.cursor
         if lag > max_lag:
             return (

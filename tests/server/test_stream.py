@@ -213,9 +213,10 @@ def test_websocket_refusals_have_their_close_codes(live: LiveServer) -> None:
         assert closed.value.rcvd is not None and closed.value.rcvd.code == code, url
 
 
-def test_a_deleted_session_closes_its_stream(live: LiveServer) -> None:
+@pytest.mark.parametrize("pace", ["fast", "realtime"])
+def test_a_deleted_session_closes_its_stream(live: LiveServer, pace: str) -> None:
     s = live.create(seed=1)
-    with connect(live.stream_url(s, pace="fast")) as ws:
+    with connect(live.stream_url(s, pace=pace)) as ws:
         hello(ws)
         frames(ws, 5)
         assert live.http.delete(f"/sessions/{s['id']}", headers=live.auth(s)).status_code == 204
