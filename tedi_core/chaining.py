@@ -18,9 +18,38 @@ import torch
 from torch import Tensor
 
 from tedi_core.augment import turn
-from tedi_core.features import FeatureLayout
+from tedi_core.features import FeatureLayout, decode_motion
+from tedi_core.metrics import root_relative_speed
 from tedi_core.rotations import sixd_to_matrix
 from tedi_core.skeleton import Skeleton
+
+SMOOTH_FRAMES = 15  # speed is averaged over this many frames before it is called still
+
+
+def smoothed_speed(clip: Tensor, skeleton: Skeleton, fps: float) -> Tensor:
+    """(N,) the body's mean root-relative joint speed per frame (tedi_core.metrics), sizes/s,
+    averaged over SMOOTH_FRAMES (frame i takes the speed between frames i - 1 and i)."""
+    if clip.shape[0] < 2:
+        return torch.zeros(clip.shape[0])
+    per_frame = root_relative_speed(decode_motion(clip.double(), skeleton, fps)).float()
+    per_frame = torch.cat([per_frame[:1], per_frame])
+    return torch.nn.functional.avg_pool1d(
+        per_frame[None, None], SMOOTH_FRAMES, 1, SMOOTH_FRAMES // 2, count_include_pad=False
+    )[0, 0]
+
+
+def trim_still_ends(clip: Tensor, speed: Tensor, still: float, keep: int) -> Tensor:
+    """(N', C) the clip without its still ends, except `keep` frames of each.
+
+    `speed` (N,) is smoothed_speed(clip); a frame is still below `still` sizes/s. Clips that
+    start and end standing teach a rolling buffer that standing lasts; with the ends trimmed,
+    a chained window shows a short pause between two actions instead.
+    """
+    moving = (speed >= still).nonzero()
+    if moving.numel() == 0:
+        return clip  # a clip that never moves is kept whole
+    first, last = int(moving[0]), int(moving[-1])
+    return clip[max(0, first - keep) : min(clip.shape[0], last + 1 + keep)]
 
 
 class ClipChainer:

@@ -93,6 +93,10 @@ class TrainConfig:
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
     chain_blend: int = 8  # frames over which a chained window eases from one pose to the next
+    still_speed: float = 0.07  # sizes/s of mean root-relative joint speed: slower is "still"
+    trim_still: bool = False  # trim the still ends of training clips (see chaining.py)
+    trim_keep: int = 10  # frames of a still end that trimming keeps
+    still_weight: float = 1.0  # sampling weight of a still window (a moving one weighs 1)
     stride: int = 4  # frames between training windows cut from a clip
     val_fraction: float = 0.1  # share of files held out for validation (chosen by path hash)
     mirror: bool = True  # random left/right mirroring
@@ -111,6 +115,10 @@ class TrainConfig:
             raise ValueError("steps and batch_size must be positive")
         if not 0.0 <= self.chain <= 1.0:
             raise ValueError(f"chain must be in [0, 1], got {self.chain}")
+        if self.still_speed < 0 or self.trim_keep < 0:
+            raise ValueError("still_speed and trim_keep must be at least 0")
+        if not 0 < self.still_weight <= 1:
+            raise ValueError(f"still_weight must lie in (0, 1], got {self.still_weight}")
         if self.chain_blend < 0:
             raise ValueError(f"chain_blend must be at least 0, got {self.chain_blend}")
         if self.loss not in ("l1", "l2"):

@@ -23,11 +23,17 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+from torch.utils.data import (
+    DataLoader,
+    DistributedSampler,
+    RandomSampler,
+    Sampler,
+    WeightedRandomSampler,
+)
 from tqdm import tqdm
 
 from tedi_core.augment import Mirror, augment_batch, turn
-from tedi_core.chaining import ClipChainer
+from tedi_core.chaining import ClipChainer, smoothed_speed, trim_still_ends
 from tedi_core.checkpoint import model_payload, read_checkpoint, save_checkpoint
 from tedi_core.config import ModelConfig, TrainConfig
 from tedi_core.dataset import Corpus, WindowDataset
@@ -131,16 +137,28 @@ class Trainer:
         self.files, self.dist, self.device, self.progress = RunFiles(out), dist, device, progress
         train_ids, val_ids = corpus.split(train_cfg.val_fraction)
         k = model_cfg.window
-        self.train_clips = [
-            corpus.features[i] for i in train_ids if corpus.features[i].shape[0] >= k
-        ]
+        clips = [corpus.features[i] for i in train_ids]
+        need_speed = train_cfg.trim_still or train_cfg.still_weight < 1
+        speeds = (
+            [smoothed_speed(c, corpus.skeleton, corpus.fps) for c in clips] if need_speed else []
+        )
+        if train_cfg.trim_still:
+            cut = [
+                trim_still_ends(c, v, train_cfg.still_speed, train_cfg.trim_keep)
+                for c, v in zip(clips, speeds, strict=True)
+            ]
+            speeds = [
+                trim_still_ends(v[:, None], v, train_cfg.still_speed, train_cfg.trim_keep)[:, 0]
+                for v in speeds
+            ]
+            clips = cut
+        self.train_clips = [c for c in clips if c.shape[0] >= k]
+        self.train_speeds = [v for c, v in zip(clips, speeds, strict=False) if c.shape[0] >= k]
         self.val_clips = [corpus.features[i] for i in val_ids if corpus.features[i].shape[0] >= k]
         if not self.train_clips:
             raise ValueError(f"no training clip is at least {k} frames long")
         self.chainer = (  # every training clip, short ones too, can lend a tail or a head
-            ClipChainer(
-                [corpus.features[i] for i in train_ids], corpus.skeleton, k, train_cfg.chain_blend
-            )
+            ClipChainer(clips, corpus.skeleton, k, train_cfg.chain_blend)
             if train_cfg.chain > 0
             else None
         )
@@ -262,11 +280,22 @@ class Trainer:
     def _batches(self) -> Iterator[Tensor]:
         """Endless augmented, normalised training batches (B, C, K) on the device."""
         data = WindowDataset(self.train_clips, self.model_cfg.window, self.cfg.stride, None)
-        sampler = (
-            DistributedSampler(data, self.dist.world, self.dist.rank, seed=self.cfg.seed)
-            if self.dist.world > 1
-            else RandomSampler(data, generator=torch.Generator().manual_seed(self.cfg.seed))
-        )
+        sampler: Sampler[int]
+        if self.cfg.still_weight < 1:  # i.i.d. draws per process, still windows rarer
+            k = self.model_cfg.window
+            still = (
+                torch.tensor([float(self.train_speeds[c][s : s + k].mean()) for c, s in data.index])
+                < self.cfg.still_speed
+            )
+            weights = torch.where(still, self.cfg.still_weight, 1.0).double()
+            gen = torch.Generator().manual_seed(self.cfg.seed * 1000 + self.dist.rank)
+            sampler = WeightedRandomSampler(
+                weights.tolist(), len(data), replacement=True, generator=gen
+            )
+        elif self.dist.world > 1:
+            sampler = DistributedSampler(data, self.dist.world, self.dist.rank, seed=self.cfg.seed)
+        else:
+            sampler = RandomSampler(data, generator=torch.Generator().manual_seed(self.cfg.seed))
         loader = DataLoader(
             data, self.cfg.batch_size, sampler=sampler, drop_last=True, num_workers=self.cfg.workers
         )

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from tedi_core.augment import turn
-from tedi_core.chaining import ClipChainer
+from tedi_core.chaining import ClipChainer, smoothed_speed, trim_still_ends
 from tedi_core.contacts import foot_contacts
 from tedi_core.features import FeatureLayout, encode
 from tests.synthetic import synthetic_clip
@@ -55,3 +55,23 @@ def test_sampled_windows_mix_two_clips_and_use_short_ones() -> None:
         assert w.shape == (32, a.shape[1]) and bool(torch.isfinite(w).all())
     with pytest.raises(ValueError, match="two clips"):
         ClipChainer([a], skel, window=32)  # type: ignore[arg-type]
+
+
+def test_still_ends_are_trimmed_to_the_frames_kept() -> None:
+    moving, skel = clip_features(40, 2)
+    still_start = moving[:1].repeat(30, 1)
+    still_start[:, :2] = 0  # standing: no root displacement either
+    still_end = moving[-1:].repeat(25, 1)
+    still_end[:, :2] = 0
+    clip = torch.cat([still_start, moving, still_end])
+    speed = smoothed_speed(clip, skel, 30.0)  # type: ignore[arg-type]
+    assert float(speed[:20].max()) < 0.01 and float(speed[40:60].min()) > 0.05
+    cut = trim_still_ends(clip, speed, still=0.03, keep=5)
+    # the smoothing window (15 frames) reaches 7 frames into each still end before it reads still
+    assert 40 + 10 <= cut.shape[0] <= 40 + 10 + 2 * 8
+    starts = [a for a in range(31) if torch.equal(clip[a : a + cut.shape[0]], cut)]
+    assert starts and starts[0] + cut.shape[0] >= 70  # one slice holding every moving frame
+    never = moving[:1].repeat(30, 1)
+    never[:, :2] = 0
+    v = smoothed_speed(never, skel, 30.0)  # type: ignore[arg-type]
+    assert trim_still_ends(never, v, still=0.03, keep=5).shape[0] == 30  # never moves: kept

@@ -1,0 +1,197 @@
+"""The browser viewer (clients/web) in headless Chromium, against a live server on loopback.
+
+The server runs the tiny 7-joint model of tests/server (the rig test: the bundled model, whose
+root has a joint above it); the page is the one tedi-serve mounts at /viewer/. The tests read
+the page's `window.tediStats` over the DevTools protocol and compare screenshots where the
+character is.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from PIL import Image, ImageChops
+from websockets.sync.client import connect
+
+from tedi_core.bvh import write_bvh
+from tedi_core.checkpoint import load_model
+from tedi_server.app import create_app
+from tedi_server.frames import decode_message
+from tedi_server.settings import Settings
+from tests.server.conftest import LiveServer, make_server, run_server
+from tests.synthetic import synthetic_clip
+from tests.web.browser import Chromium, Page, find_chromium
+
+CHROMIUM = find_chromium()
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="the viewer tests need Chromium (Debian: apt-get install chromium)"
+)
+STATS = "window.tediStats"
+PAD = 24  # CSS pixels around the character's joints: bones and joint spheres have a size
+
+
+@pytest.fixture(scope="module")
+def live() -> Iterator[LiveServer]:
+    yield from make_server()
+
+
+@pytest.fixture(scope="module")
+def bundled() -> Iterator[str]:
+    """The URL of a server on the bundled default model."""
+    yield from run_server(create_app(Settings(history_s=10.0, max_lag_s=5.0), load_model()))
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Chromium]:
+    assert CHROMIUM is not None
+    chromium = Chromium(CHROMIUM)
+    yield chromium
+    chromium.close()
+
+
+def open_viewer(browser: Chromium, url: str) -> Page:
+    tab = browser.new_page()
+    tab.goto(f"{url}/viewer/")
+    tab.wait_for(f"{STATS} && {STATS}.ready", timeout=30)
+    return tab
+
+
+@pytest.fixture
+def page(browser: Chromium, live: LiveServer) -> Iterator[Page]:
+    """The viewer, loaded, with a session started from its Start button."""
+    tab = open_viewer(browser, live.url)
+    tab.click("#start")
+    tab.wait_for(f"{STATS}.frames >= 10", timeout=30)
+    yield tab
+    tab.click("#end")
+    tab.close()
+
+
+@pytest.fixture
+def clip_bvh(tmp_path: Path) -> Path:
+    """Two seconds of motion of the tiny model's skeleton, as BVH."""
+    path = tmp_path / "clip.bvh"
+    write_bvh(path, synthetic_clip(frames=60, fps=30.0, seed=1).to_bvh())
+    return path
+
+
+def changed_fraction(a: bytes, b: bytes, threshold: int = 16) -> float:
+    """Share of pixels whose difference (as luminance, of 255) exceeds `threshold`."""
+    first, second = (Image.open(io.BytesIO(png)).convert("RGB") for png in (a, b))
+    counts = ImageChops.difference(first, second).convert("L").histogram()
+    return sum(counts[threshold + 1 :]) / max(1, sum(counts))
+
+
+def bright_fraction(png: bytes, level: int = 110) -> float:
+    """Share of pixels brighter than `level`: the lit bones against the dark ground."""
+    counts = Image.open(io.BytesIO(png)).convert("L").histogram()
+    return sum(counts[level + 1 :]) / max(1, sum(counts))
+
+
+def character_clip(page: Page) -> dict[str, float]:
+    box = page.evaluate(f"{STATS}.characterBox")
+    assert box is not None, "the character is not drawn"
+    width, height = page.browser.width, page.browser.height
+    x0, y0 = max(0.0, box["x"] - PAD), max(0.0, box["y"] - PAD)
+    x1, y1 = min(width, box["x"] + box["w"] + PAD), min(height, box["y"] + box["h"] + PAD)
+    assert x1 - x0 > PAD and y1 - y0 > PAD, f"the character is off screen: {box}"
+    return {"x": x0, "y": y0, "width": x1 - x0, "height": y1 - y0}
+
+
+def test_viewer_streams_frames_and_draws_a_moving_character(page: Page, live: LiveServer) -> None:
+    stats = page.wait_for(f"{STATS}.frames >= 45 && {STATS}", timeout=30)
+    assert stats["state"] == "open"
+    assert stats["session"] is not None
+    assert (stats["connections"], stats["gaps"], stats["repeats"]) == (1, 0, 0)
+    assert stats["seq"] >= 44
+    assert 10 < stats["fps"] < 60  # pace=realtime: 30 frames per second
+    clip = character_clip(page)
+    before = page.screenshot(clip)
+    time.sleep(1.0)
+    after = page.screenshot(clip)
+    assert bright_fraction(before) > 0.005, "no character pixels where its joints project"
+    assert changed_fraction(before, after) > 0.01, "the character did not move in 1 s"
+    hud = page.evaluate("document.getElementById('hud').innerText")
+    assert "open" in hud and str(stats["session"]) in hud
+    assert page.console_errors() == []
+    assert page.evaluate(f"{STATS}.errors") == []
+    local = [u for u in page.requested_urls() if not u.startswith((live.url, "data:"))]
+    assert local == [], "the viewer must load nothing from outside the server"
+
+
+def test_viewer_resumes_without_a_gap_when_the_socket_drops(page: Page) -> None:
+    before = page.evaluate(f"{STATS}.seq")
+    page.evaluate("window.tediViewer.stream.socket.close(4000, 'test: dropped')")
+    stats = page.wait_for(
+        f"{STATS}.connections >= 2 && {STATS}.seq >= {before + 30} && {STATS}", timeout=30
+    )
+    assert (stats["gaps"], stats["repeats"]) == (0, 0)
+    assert stats["lastClose"]["code"] == 4000
+    assert stats["state"] == "open"
+    assert page.console_errors() == []
+    assert stats["errors"] == []
+
+
+def test_viewer_schedules_a_guide_a_path_and_a_primer(page: Page, clip_bvh: Path) -> None:
+    page.set_file("#guide-file", clip_bvh)
+    page.wait_for("!document.getElementById('guide-send').disabled", timeout=5)
+    seq = page.evaluate(f"{STATS}.seq")
+    page.click("#guide-send")
+    guide = page.wait_for(f"{STATS}.guides[0]", timeout=10)
+    assert guide["name"] == "upload.bvh"
+    assert guide["start"] >= seq + 90  # 3 s at 30 fps
+    assert guide["last"] == guide["start"] + 59
+    page.wait_for("document.getElementById('stat-guide').innerText.includes('starts in')", 5)
+
+    page.click("#path-draw")
+    width, height = page.browser.width, page.browser.height
+    for x, y in [(width * 0.55, height * 0.8), (width * 0.35, height * 0.85)]:
+        page.click_at(x, y)  # below the horizon: on the ground
+    page.wait_for("window.tediViewer.draft.length === 3", timeout=5)
+    page.click("#path-send")
+    trajectory = page.wait_for(f"{STATS}.trajectory", timeout=10)
+    assert trajectory["last"] > trajectory["start"] > seq
+
+    page.set_file("#primer-file", clip_bvh)
+    page.click("#primer-send")
+    page.wait_for(f"{STATS}.guides[0].state === 'cancelled'", timeout=20)
+    assert page.evaluate(f"{STATS}.trajectory") is None
+    resumed = page.evaluate(f"{STATS}.seq")
+    page.wait_for(f"{STATS}.seq >= {resumed + 30}", timeout=30)
+    assert page.console_errors() == []
+    assert page.evaluate(f"{STATS}.errors") == []
+
+
+def test_rig_puts_every_joint_where_the_server_fk_puts_it(browser: Chromium, bundled: str) -> None:
+    """The viewer drives its bone hierarchy from the local quaternions and the root position
+    alone; the joints land on the global positions the server computes (positions=true)."""
+    with httpx.Client(base_url=bundled, timeout=30) as http:
+        session = http.post("/sessions", json={"seed": 3}).json()
+        url = f"ws{bundled[4:]}{session['stream']}?token={session['token']}"
+        with connect(f"{url}&positions=true&pace=fast") as ws:
+            messages = [decode_message(ws.recv(timeout=30)) for _ in range(31)]
+        http.delete(f"/sessions/{session['id']}", params={"token": session["token"]})
+    frames = [m for m in messages if m["type"] == "frame"]
+    tab = open_viewer(browser, bundled)
+    try:
+        for frame in frames[::10]:
+            wire = {k: frame[k] for k in ("seq", "t", "root", "rotations", "contacts")}
+            drawn = tab.evaluate(
+                f"""(() => {{
+                    const rig = window.tediViewer.rig;
+                    rig.pose({json.dumps(wire)});
+                    return rig.nodes.map((n) => n.getWorldPosition(n.position.clone()).toArray());
+                }})()"""
+            )
+            pairs = zip(drawn, frame["positions"], strict=True)
+            error = max(abs(a - b) for p, q in pairs for a, b in zip(p, q, strict=True))
+            assert error < 1e-3, f"frame {frame['seq']}: joints {error:.2g} cm off"
+        assert tab.console_errors() == []
+    finally:
+        tab.close()
