@@ -63,6 +63,9 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json")
     parser.add_argument("--filmstrips", help="folder for one filmstrip PNG per run (last minute)")
+    parser.add_argument(
+        "--temperature", type=float, help="sampling temperature (default: the model's advice)"
+    )
     args = parser.parse_args()
     model = load_model(args.checkpoint)
     fps = model.config.fps
@@ -73,7 +76,14 @@ def main() -> int:
     for kind, name in [*PRIMERS.items(), ("cold start", None)]:
         primer = primer_from_bvh(read_bvh(files[name]), model.skeleton, fps) if name else None
         with tqdm(total=args.frames, desc=kind, unit="frame", file=sys.stderr) as bar:
-            motion = generate_motion(model, args.frames, args.seed, primer, on_step=bar.update)
+            motion = generate_motion(
+                model,
+                args.frames,
+                args.seed,
+                primer,
+                on_step=bar.update,
+                temperature=args.temperature,
+            )
         rows = []
         for start in range(0, motion.num_frames - minute + 1, minute):
             part = motion.slice(start, start + minute)
@@ -107,7 +117,16 @@ def main() -> int:
                 rows=1,
                 title=f"{kind}: last 8 s of {args.frames / fps / 60:.1f} min, seed {args.seed}",
             )
-    report = {"reference_real_median": ref, "frames": args.frames, "seed": args.seed, "runs": runs}
+    sampling = {"temperature": args.temperature, **model.metadata.get("sampling", {})}
+    if args.temperature is not None:
+        sampling["temperature"] = args.temperature
+    report = {
+        "reference_real_median": ref,
+        "frames": args.frames,
+        "seed": args.seed,
+        "sampling": sampling,
+        "runs": runs,
+    }
     text = json.dumps(report, indent=2)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

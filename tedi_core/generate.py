@@ -31,13 +31,15 @@ def generate_features(
     guides: Sequence[Guide] = (),
     trajectory: Trajectory | None = None,
     warmup_stride: int | None = None,
+    temperature: float | None = None,
 ) -> Tensor:
     """(frames, C) raw features of the first `frames` emitted frames of one stream.
 
     Raises guidance.ScheduleError when a guide or the trajectory cannot be honoured.
-    `warmup_stride` as in RollingSampler.start (the server starts streams with a larger one).
+    `warmup_stride` as in RollingSampler.start (the server starts streams with a larger one);
+    `temperature` as in RollingSampler (None: the model's recommendation).
     """
-    sampler = RollingSampler(model, frames_per_step)
+    sampler = RollingSampler(model, frames_per_step, temperature=temperature)
     stream = sampler.start(seed, None if primer is None else primer.features, warmup_stride)
     controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
     for guide in guides:
@@ -73,9 +75,18 @@ def generate_motion(
     *,
     guides: Sequence[Guide] = (),
     trajectory: Trajectory | None = None,
+    temperature: float | None = None,
 ) -> Motion:
     """The generated frames as a Motion, continuing from the primer's root position."""
     feats = generate_features(
-        model, frames, seed, primer, frames_per_step, on_step, guides=guides, trajectory=trajectory
+        model,
+        frames,
+        seed,
+        primer,
+        frames_per_step,
+        on_step,
+        guides=guides,
+        trajectory=trajectory,
+        temperature=temperature,
     )
     return decode_generated(model, feats, primer)

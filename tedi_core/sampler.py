@@ -15,6 +15,14 @@ Symbols (paper -> code)
                       `margin` positions, which are left to the model to smooth the transition
     s                 frames_per_step
 
+Temperature. The posterior noise of every step into a level >= `hot_from` is scaled by
+`temperature` (1: the paper's exact posterior). Above 1 the far future of the buffer is drawn
+more boldly: on the Bandai Namco model a stream that reaches a still pose stays there with the
+exact posterior, and keeps moving with 1.25 from level 20 (docs/model-card.md has the figures).
+The low levels, where frames are finished, keep the exact posterior. A checkpoint may carry its
+recommended values in metadata["sampling"] = {"temperature": t, "hot_from": level}; they are
+the default, and 1 where absent.
+
 Starting. A stream never emits a frame the model has not fully denoised:
 - with no primer (cold start), the buffer starts as pure noise at the top level and is
   lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
@@ -74,6 +82,8 @@ class RollingSampler:
         frames_per_step: int = 1,
         margin: int = DEFAULT_MARGIN,
         device: str | torch.device = "cpu",
+        temperature: float | None = None,
+        hot_from: int | None = None,
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -93,6 +103,16 @@ class RollingSampler:
         self.denoiser = Denoiser(
             self.network, self.schedule, model.config.target, model.config.skip_power
         )
+        advised = model.metadata.get("sampling", {})
+        self.temperature = float(
+            advised.get("temperature", 1.0) if temperature is None else temperature
+        )
+        self.hot_from = int(advised.get("hot_from", 0) if hot_from is None else hot_from)
+        if not self.temperature > 0:
+            raise ValueError(f"temperature must be positive, got {self.temperature}")
+        scale = torch.ones(self.k, device=self.device)  # per target level
+        scale[max(0, self.hot_from) :] = self.temperature
+        self.noise_scale = scale
 
     # -- starting ---------------------------------------------------------------------------
     def start(
@@ -198,6 +218,8 @@ class RollingSampler:
             ]
         )
         safe_target = torch.where(moving, target, levels - 1)
+        if self.temperature != 1.0:
+            noise = noise * self.noise_scale[safe_target.clamp(min=0)][:, None, :]
         stepped = self.schedule.step(x0, x, levels, safe_target, noise)
         x_next = torch.where(moving[:, None, :], stepped, x)
         return [self._advance(st, x_next[b], target[b], x0[b]) for b, st in enumerate(streams)]

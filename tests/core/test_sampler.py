@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, cast
 
 import pytest
@@ -188,3 +189,26 @@ def test_a_stream_gives_the_same_frames_alone_and_in_a_batch_of_8(s: int) -> Non
         if step.emitted:
             frames.append(step.frames)
     torch.testing.assert_close(torch.cat(frames), solo, atol=1e-5, rtol=1e-5)
+
+
+def test_temperature_scales_the_posterior_noise_of_the_hot_levels_only() -> None:
+    model = make_model(ConstantDenoiser(torch.randn(C, K)))
+    base = RollingSampler(model)
+    stream = base.start(seed=4)
+    for _ in range(base.warmup_steps(stream) + 3):
+        base.step([stream])
+    out = {}
+    for t in (1.0, 2.0, 3.0):  # one step from the same state and the same noise draw
+        gen = torch.Generator().manual_seed(0)
+        gen.set_state(stream.generator.get_state())
+        copy = dataclasses.replace(stream, buffer=stream.buffer.clone(), generator=gen)
+        RollingSampler(model, temperature=t, hot_from=8).step([copy])
+        out[t] = copy.buffer
+    cold, hot = slice(0, 8), slice(8, K - 1)  # after the shift, position i stepped into level i
+    assert torch.equal(out[1.0][:, cold], out[3.0][:, cold])
+    torch.testing.assert_close(
+        out[3.0][:, hot] - out[2.0][:, hot], out[2.0][:, hot] - out[1.0][:, hot]
+    )
+    assert float((out[2.0][:, hot] - out[1.0][:, hot]).abs().max()) > 1e-3
+    with pytest.raises(ValueError, match="temperature"):
+        RollingSampler(model, temperature=0.0)
