@@ -1,1 +1,85 @@
-"""TEDi Stream Python client (arrives with the clients issue)."""
+"""TEDi Stream Python client: sessions over REST, frames over a WebSocket, BVH recording.
+
+Needs numpy, httpx, websockets and msgpack only (no torch). The protocol is docs/protocol.md.
+
+    from tedi_client import Client, Clip
+
+    with Client("http://127.0.0.1:8000") as client:
+        session = client.create_session(seed=42)
+        session.add_guide(Clip.file("wave.bvh"), frame=150)
+        for frame in session.frames(count=300):  # Frame: seq, t, root, rotations, contacts
+            ...
+        session.record("walk.bvh", count=300)
+        session.delete()
+
+`AsyncClient` and `AsyncSession` are the same API for asyncio (`async for frame in
+session.frames()`). The command line tool is `tedi-client` (cli.py).
+"""
+
+from tedi_client.bvh import format_bvh, write_bvh
+from tedi_client.client import DEFAULT_URL, AsyncClient, AsyncSession
+from tedi_client.errors import (
+    ApiError,
+    AtCapacity,
+    Conflict,
+    Forbidden,
+    Invalid,
+    NotFound,
+    ServerUnreachable,
+    StreamClosed,
+    StreamError,
+    StreamLost,
+    TediError,
+    TooLarge,
+    Unauthorized,
+)
+from tedi_client.frames import Frame, Hello
+from tedi_client.inputs import Clip, Trajectory
+from tedi_client.records import (
+    ClipInfo,
+    Guide,
+    PrimerSet,
+    SessionInfo,
+    SessionStatus,
+    Skeleton,
+    TrajectorySpan,
+)
+from tedi_client.stream import FrameStream, StreamOptions
+from tedi_client.sync import Client, FrameIterator, Session
+
+__all__ = [
+    "DEFAULT_URL",
+    "ApiError",
+    "AsyncClient",
+    "AsyncSession",
+    "AtCapacity",
+    "Client",
+    "Clip",
+    "ClipInfo",
+    "Conflict",
+    "Forbidden",
+    "Frame",
+    "FrameIterator",
+    "FrameStream",
+    "Guide",
+    "Hello",
+    "Invalid",
+    "NotFound",
+    "PrimerSet",
+    "ServerUnreachable",
+    "Session",
+    "SessionInfo",
+    "SessionStatus",
+    "Skeleton",
+    "StreamClosed",
+    "StreamError",
+    "StreamLost",
+    "StreamOptions",
+    "TediError",
+    "TooLarge",
+    "Trajectory",
+    "TrajectorySpan",
+    "Unauthorized",
+    "format_bvh",
+    "write_bvh",
+]

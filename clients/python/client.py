@@ -1,0 +1,239 @@
+"""The asynchronous client: a server's REST API, and each session's frames.
+
+    async with AsyncClient("http://127.0.0.1:8000") as client:
+        session = await client.create_session(seed=42, primer=Clip.file("walk.bvh"))
+        guide = await session.add_guide(Clip.named("wave"), frame=150)  # guide.frames: 150..
+        async for frame in session.frames(pace="fast", count=300):
+            print(frame.seq, frame.root)
+        await session.delete()
+
+Every error answer of the server raises its ApiError subclass (errors.py); a request that gets
+no answer raises ServerUnreachable.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import weakref
+from collections.abc import Sequence
+from types import TracebackType
+from typing import Any
+from urllib.parse import quote
+
+import httpx
+
+from tedi_client.bvh import write_bvh
+from tedi_client.errors import ServerUnreachable, api_error
+from tedi_client.frames import Frame, WireFormat
+from tedi_client.inputs import Clip, Trajectory
+from tedi_client.records import (
+    ClipInfo,
+    Guide,
+    PrimerSet,
+    SessionInfo,
+    SessionStatus,
+    Skeleton,
+    TrajectorySpan,
+)
+from tedi_client.stream import FrameStream, Pace, StreamOptions
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+
+class AsyncClient:
+    """One server. `api_key` is sent where the server needs one (creating sessions)."""
+
+    def __init__(
+        self, url: str = DEFAULT_URL, *, api_key: str | None = None, timeout_s: float = 30.0
+    ) -> None:
+        if not url.startswith(("http://", "https://")):
+            raise ValueError(f"the server URL must start with http:// or https://, got {url!r}")
+        self.url = url.rstrip("/")
+        self.api_key = api_key
+        self.timeout_s = timeout_s
+        self._http = httpx.AsyncClient(base_url=self.url, timeout=timeout_s)
+        self._skeleton: Skeleton | None = None
+        self._streams: weakref.WeakSet[FrameStream] = weakref.WeakSet()  # open, for aclose()
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        """Close every frame stream still open, then the HTTP connections."""
+        for stream in list(self._streams):
+            await stream.aclose()
+        await self._http.aclose()
+
+    async def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        token: str | None = None,
+        body: dict[str, Any] | None = None,
+        api_key: bool = False,
+    ) -> Any:
+        """The JSON answer of one call (None for 204); errors raise (see the module doc)."""
+        headers = {}
+        if token is not None:
+            headers["Authorization"] = f"Bearer {token}"
+        if api_key and self.api_key is not None:
+            headers["X-API-Key"] = self.api_key
+        try:
+            r = await self._http.request(method, path, json=body, headers=headers)
+        except httpx.TransportError as err:  # refused, reset, timed out, ...
+            raise ServerUnreachable(
+                f"{method} {self.url}{path}: {type(err).__name__}: {err}"
+            ) from err
+        if r.status_code >= 400:
+            raise api_error(r.status_code, r.text, r.headers.get("retry-after"))
+        return r.json() if r.status_code != 204 and r.content else None
+
+    # -- the model ------------------------------------------------------------------------------
+    async def skeleton(self) -> Skeleton:
+        """GET /skeleton (asked once: a server's model does not change)."""
+        if self._skeleton is None:
+            self._skeleton = Skeleton.from_json(await self.request("GET", "/skeleton"))
+        return self._skeleton
+
+    async def clips(self) -> list[ClipInfo]:
+        return [ClipInfo.from_json(c) for c in await self.request("GET", "/clips")]
+
+    async def health(self) -> dict[str, Any]:
+        return dict(await self.request("GET", "/healthz"))
+
+    # -- sessions -------------------------------------------------------------------------------
+    async def create_session(
+        self, *, seed: int | None = None, frames_per_step: int = 1, primer: Clip | None = None
+    ) -> AsyncSession:
+        """A new session: from `primer` if given, with a drawn seed unless one is given."""
+        body: dict[str, Any] = {"frames_per_step": frames_per_step}
+        if seed is not None:
+            body["seed"] = seed
+        if primer is not None:
+            body["primer"] = primer.body
+        return self._created(await self.request("POST", "/sessions", body=body, api_key=True))
+
+    async def restore_session(self, snapshot: dict[str, Any]) -> AsyncSession:
+        """A new session that continues a snapshot's stream exactly (docs/protocol.md 6)."""
+        body = {"snapshot": snapshot}
+        return self._created(await self.request("POST", "/sessions", body=body, api_key=True))
+
+    def session(self, session_id: str, token: str) -> AsyncSession:
+        """An existing session, known by its id and token."""
+        return AsyncSession(self, session_id, token)
+
+    def stream(
+        self,
+        path: str,
+        token: str,
+        options: StreamOptions,
+        resume: int | None = None,
+        count: int | None = None,
+    ) -> FrameStream:
+        """The frames of the session at `path` (/sessions/{id}); aclose() closes it too."""
+        ws_url = "ws" + self.url.removeprefix("http") + path + "/stream"
+        stream = FrameStream(ws_url, token, options, resume=resume, count=count)
+        self._streams.add(stream)
+        return stream
+
+    def _created(self, data: dict[str, Any]) -> AsyncSession:
+        return AsyncSession(self, str(data["id"]), str(data["token"]), SessionInfo.from_json(data))
+
+
+class AsyncSession:
+    """One session of a server: steer it over REST, read its frames over a WebSocket."""
+
+    def __init__(
+        self, client: AsyncClient, session_id: str, token: str, info: SessionInfo | None = None
+    ) -> None:
+        self.client = client
+        self.id = session_id
+        self.token = token
+        self.info = info  # what it was created with; None for a session attached by id
+        self.path = f"/sessions/{quote(session_id, safe='')}"
+
+    def __repr__(self) -> str:  # never the token
+        return f"{type(self).__name__}(id={self.id!r}, url={self.client.url!r})"
+
+    async def _call(self, method: str, suffix: str = "", body: dict[str, Any] | None = None) -> Any:
+        return await self.client.request(method, self.path + suffix, token=self.token, body=body)
+
+    async def status(self) -> SessionStatus:
+        return SessionStatus.from_json(await self._call("GET"))
+
+    async def delete(self) -> None:
+        """End the session; its watchers get the frames already made, then the stream ends."""
+        await self._call("DELETE")
+
+    async def snapshot(self) -> dict[str, Any]:
+        """The session's complete state, for AsyncClient.restore_session (about 170 kB)."""
+        return dict(await self._call("GET", "/snapshot"))
+
+    async def set_primer(self, clip: Clip) -> PrimerSet:
+        """Continue from `clip` at the next frame not yet made; pending guides are cancelled."""
+        return PrimerSet.from_json(await self._call("PUT", "/primer", clip.body))
+
+    async def add_guide(
+        self, clip: Clip, frame: int, *, turn: bool = False, heading: float = 0.0
+    ) -> Guide:
+        """Play `clip` from session frame `frame` on; Conflict (409) says the earliest frame.
+
+        With `turn`, the clip is first turned by `heading` radians about the vertical axis
+        (counter-clockwise seen from above).
+        """
+        if not math.isfinite(heading):
+            raise ValueError(f"heading must be a finite number of radians, got {heading}")
+        body = {**clip.body, "frame": frame, "turn": turn, "heading": heading}
+        return Guide.from_json(await self._call("POST", "/guides", body))
+
+    async def guides(self) -> list[Guide]:
+        """Every guide of the session, done and cancelled ones included."""
+        return [Guide.from_json(g) for g in await self._call("GET", "/guides")]
+
+    async def cancel_guide(self, guide_id: int) -> Guide:
+        return Guide.from_json(await self._call("DELETE", f"/guides/{int(guide_id)}"))
+
+    async def set_trajectory(self, trajectory: Trajectory) -> TrajectorySpan:
+        """Steer the root along `trajectory`; Conflict (409) says the earliest frame."""
+        return TrajectorySpan.from_json(await self._call("POST", "/trajectory", trajectory.body()))
+
+    def frames(
+        self,
+        *,
+        pace: Pace = "realtime",
+        positions: bool = False,
+        format: WireFormat = "msgpack",
+        resume: int | None = None,
+        count: int | None = None,
+        max_retries: int = 5,
+        retry_delay_s: float = 0.25,
+    ) -> FrameStream:
+        """The session's frames, resumed across dropped connections (stream.py).
+
+        resume: the last seq already seen, to start at the one after; count: stop after that
+        many frames (None: until the session ends).
+        """
+        options = StreamOptions(
+            pace, positions, format, max_retries, retry_delay_s, self.client.timeout_s
+        )
+        return self.client.stream(self.path, self.token, options, resume=resume, count=count)
+
+    async def record(
+        self, path: str | os.PathLike[str], count: int, *, pace: Pace = "fast"
+    ) -> Sequence[Frame]:
+        """Read `count` frames and write them to a BVH file at `path`; returns the frames."""
+        skeleton = await self.client.skeleton()
+        async with self.frames(pace=pace, count=count) as stream:
+            frames = [frame async for frame in stream]
+        write_bvh(path, skeleton, frames)
+        return frames

@@ -1,0 +1,174 @@
+"""The server's JSON answers as typed, frozen records (docs/protocol.md, section 3).
+
+Each record has `from_json`, which reads the fields it knows and ignores the rest, so a newer
+server that adds fields does not break an older client.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+GuideState = Literal["scheduled", "playing", "done", "cancelled"]
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """GET /skeleton: the hierarchy frames are posed on. J joints, in frame order.
+
+    `root` is the joint whose world position frames carry; joints above it are static carriers
+    at their offsets (they still rotate what hangs below them).
+    """
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]  # -1 for the top of the hierarchy
+    offsets: np.ndarray  # (J, 3) float64, each joint's rest translation in its parent's frame
+    root: int
+    fps: float
+    frames_per_step: tuple[int, ...]  # the values sessions may be created with
+    contacts: tuple[str, ...]  # the order of a frame's contacts
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.names)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Skeleton:
+        joints = data["joints"]
+        return cls(
+            names=tuple(str(j["name"]) for j in joints),
+            parents=tuple(int(j["parent"]) for j in joints),
+            offsets=np.array([j["offset"] for j in joints], dtype=np.float64).reshape(-1, 3),
+            root=int(data["root"]),
+            fps=float(data["fps"]),
+            frames_per_step=tuple(int(s) for s in data["frames_per_step"]),
+            contacts=tuple(str(c) for c in data["contacts"]),
+        )
+
+
+@dataclass(frozen=True)
+class ClipInfo:
+    """An element of GET /clips: a clip usable by name as a primer or a guide."""
+
+    name: str
+    frames: int
+    seconds: float
+    source: str  # "bundled" or "clips_dir"
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ClipInfo:
+        return cls(str(data["name"]), int(data["frames"]), float(data["seconds"]), data["source"])
+
+
+@dataclass(frozen=True)
+class Guide:
+    """A scheduled guide: it plays on session frames `start` to `last` (both included)."""
+
+    id: int
+    name: str  # the clip's name, "upload.bvh" or "upload.frames"
+    start: int
+    last: int
+    state: GuideState
+
+    @property
+    def frames(self) -> range:
+        """The seqs the guide covers."""
+        return range(self.start, self.last + 1)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Guide:
+        return cls(
+            int(data["id"]), str(data["name"]), int(data["start"]), int(data["last"]), data["state"]
+        )
+
+
+@dataclass(frozen=True)
+class TrajectorySpan:
+    """The session frames a trajectory covers, `start` to `last` (both included)."""
+
+    start: int
+    last: int
+
+    @property
+    def frames(self) -> range:
+        return range(self.start, self.last + 1)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TrajectorySpan:
+        return cls(int(data["start"]), int(data["last"]))
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """POST /sessions: what a new session was created with (the token is kept by the session)."""
+
+    id: str
+    seed: int
+    fps: float
+    frames_per_step: int
+    next_seq: int  # the first frame a new client receives
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> SessionInfo:
+        return cls(
+            str(data["id"]),
+            int(data["seed"]),
+            float(data["fps"]),
+            int(data["frames_per_step"]),
+            int(data["next_seq"]),
+        )
+
+
+@dataclass(frozen=True)
+class SessionStatus:
+    """GET /sessions/{id}."""
+
+    id: str
+    seed: int
+    fps: float
+    frames_per_step: int
+    next_seq: int  # the next frame the engine generates
+    oldest_seq: int  # the oldest frame still kept for resuming
+    earliest_schedulable: int  # the first seq a guide or trajectory sent now can start at
+    clients: int
+    lookahead: int
+    guides: tuple[Guide, ...]  # pending ones: scheduled or playing
+    trajectory: TrajectorySpan | None
+    primer: str | None
+    idle_s: float
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> SessionStatus:
+        traj = data.get("trajectory")
+        return cls(
+            id=str(data["id"]),
+            seed=int(data["seed"]),
+            fps=float(data["fps"]),
+            frames_per_step=int(data["frames_per_step"]),
+            next_seq=int(data["next_seq"]),
+            oldest_seq=int(data["oldest_seq"]),
+            earliest_schedulable=int(data["earliest_schedulable"]),
+            clients=int(data["clients"]),
+            lookahead=int(data["lookahead"]),
+            guides=tuple(Guide.from_json(g) for g in data.get("guides", [])),
+            trajectory=None if traj is None else TrajectorySpan.from_json(traj),
+            primer=data.get("primer"),
+            idle_s=float(data["idle_s"]),
+        )
+
+
+@dataclass(frozen=True)
+class PrimerSet:
+    """PUT /sessions/{id}/primer: the new motion starts at seq `starts_at`."""
+
+    starts_at: int
+    primer_frames: int
+    guides_cancelled: int
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> PrimerSet:
+        return cls(
+            int(data["starts_at"]), int(data["primer_frames"]), int(data["guides_cancelled"])
+        )

@@ -1,0 +1,258 @@
+"""The frames of one session, gap-free and duplicate-free across dropped connections.
+
+A `FrameStream` opens `WS /sessions/{id}/stream`, reads the hello and yields one `Frame` per
+frame message, in seq order. It remembers the next seq it needs; when the connection drops it
+reconnects with `resume=<last seq seen>` and the server goes on from the next frame
+(docs/protocol.md, "Reconnect and resume"). What happens on each way a connection ends:
+
+| how it ended                                                   | what the stream does      |
+|----------------------------------------------------------------|---------------------------|
+| no close frame (network failure), 1006, 1011, 1012, 1013, 1014 | reconnect and resume      |
+| 4008: this watcher fell too far behind another one             | reconnect and resume      |
+| a connection attempt refused, timed out or answered with HTTP  | try again                 |
+| 1000, 1001: the session was deleted or expired                 | the iteration stops       |
+| any other code (4401, 4403, 4404, 4410, 4422, 4429, 1009, ...) | raise StreamClosed        |
+
+Failures in a row (no frame received in between) are bounded: past `max_retries` the stream
+raises StreamLost. The wait before retry n is `retry_delay_s * 2 ** (n - 1)`, at most 5 s.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncGenerator
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Literal
+from urllib.parse import urlencode
+
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidHandshake
+
+from tedi_client.errors import StreamClosed, StreamError, StreamLost
+from tedi_client.frames import Frame, Hello, WireFormat, decode_message
+
+Pace = Literal["realtime", "fast"]
+
+RETRY_CODES = frozenset({1006, 1011, 1012, 1013, 1014, 4008})
+END_CODES = frozenset({1000, 1001})
+MAX_DELAY_S = 5.0
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024  # a frame is under 1 kB on the bundled model
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    pace: Pace = "realtime"  # "realtime": at 30 frames/s; "fast": as fast as generated and read
+    positions: bool = False  # also receive global joint positions
+    format: WireFormat = "msgpack"
+    max_retries: int = 5  # reconnection attempts in a row before giving up
+    retry_delay_s: float = 0.25  # wait before the first retry, doubled for each next one
+    open_timeout_s: float = 10.0  # per connection attempt
+
+    def __post_init__(self) -> None:
+        if self.pace not in ("realtime", "fast"):
+            raise ValueError(f"pace must be 'realtime' or 'fast', got {self.pace!r}")
+        if self.format not in ("msgpack", "json"):
+            raise ValueError(f"format must be 'msgpack' or 'json', got {self.format!r}")
+        if self.max_retries < 0 or self.retry_delay_s < 0:
+            raise ValueError("max_retries and retry_delay_s must not be negative")
+
+
+class FrameStream:
+    """An async iterator of a session's frames (and an async context manager that closes it).
+
+    `resume`: the last seq already seen (the stream starts at resume + 1); None starts where
+    the server says (frame 0 for a new session's first watcher). `count`: stop after that
+    many frames; None runs until the session ends.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        token: str,
+        options: StreamOptions,
+        resume: int | None = None,
+        count: int | None = None,
+    ) -> None:
+        if count is not None and count < 0:
+            raise ValueError(f"count must not be negative, got {count}")
+        self.url = url
+        self.options = options
+        start = None if resume is None else resume + 1
+        self.start_seq: int | None = start  # the first seq (else the first hello's next_seq)
+        self.next_seq: int | None = start  # after the last frame returned; start_seq before
+        self._expect: int | None = start  # the seq needed next from the server
+        self.hello: Hello | None = None  # the latest connection's hello
+        self.reconnects = 0  # reconnection attempts so far
+        self._token = token
+        self._left = count
+        self._frames = self._run()
+        self._step: asyncio.Future[Frame] | None = None
+
+    def __aiter__(self) -> FrameStream:
+        return self
+
+    async def __anext__(self) -> Frame:
+        """The next frame. Cancelling the wait (a timeout) loses nothing: the next call gets it.
+
+        Each step of the generator runs as a task of its own, shielded from the caller's
+        cancellation, because a cancellation inside an async generator would end it.
+        """
+        if self._step is None:
+            self._step = asyncio.ensure_future(self._frames.__anext__())
+        step = self._step
+        try:
+            frame = await asyncio.shield(step)
+        except asyncio.CancelledError:
+            if step.cancelled():  # by aclose(), not only the caller's wait
+                self._step = None
+            raise
+        except BaseException:
+            self._step = None
+            raise
+        self._step = None
+        self.next_seq = frame.seq + 1
+        return frame
+
+    async def aclose(self) -> None:
+        """Close the connection; the iteration ends."""
+        step, self._step = self._step, None
+        if step is not None:
+            if not step.done():
+                step.cancel()
+                await asyncio.wait([step])
+            if not step.cancelled():
+                step.exception()  # retrieved, so that asyncio does not report it
+        await self._frames.aclose()
+
+    async def __aenter__(self) -> FrameStream:
+        return self
+
+    async def __aexit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        await self.aclose()
+
+    def _wanted(self) -> bool:
+        return self._left is None or self._left > 0
+
+    async def _run(self) -> AsyncGenerator[Frame, None]:
+        failures = 0
+        while self._wanted():
+            try:
+                ws = await self._connect()
+                try:
+                    await self._read_hello(ws)
+                    while self._wanted():
+                        frame = self._accept(await ws.recv())
+                        if frame is not None:
+                            failures = 0
+                            self._left = None if self._left is None else self._left - 1
+                            yield frame
+                finally:
+                    await _close(ws)
+                return
+            except ConnectionClosed as err:
+                code = err.rcvd.code if err.rcvd is not None else 1006
+                reason = err.rcvd.reason if err.rcvd is not None else "no close frame"
+                if code in END_CODES:
+                    return
+                if code not in RETRY_CODES:
+                    raise StreamClosed(code, reason) from None
+                cause = f"closed with {code} {reason}".rstrip()
+            except (OSError, TimeoutError, InvalidHandshake) as err:
+                cause = f"{type(err).__name__}: {err}".rstrip(": ")
+            failures += 1
+            if failures > self.options.max_retries:
+                raise StreamLost(self.options.max_retries, self._expect, cause)
+            self.reconnects += 1
+            await asyncio.sleep(min(self.options.retry_delay_s * 2 ** (failures - 1), MAX_DELAY_S))
+
+    def _connect(self) -> connect:
+        query = {
+            "format": self.options.format,
+            "pace": self.options.pace,
+            "positions": "true" if self.options.positions else "false",
+        }
+        if self._expect is not None:
+            query["resume"] = str(self._expect - 1)
+        return connect(
+            f"{self.url}?{urlencode(query)}",
+            additional_headers={"Authorization": f"Bearer {self._token}"},
+            open_timeout=self.options.open_timeout_s,
+            max_size=MAX_MESSAGE_BYTES,
+            compression=None,  # frames are small and float-heavy: deflate costs more than it saves
+        )
+
+    async def _read_hello(self, ws: ClientConnection) -> None:
+        msg = _decode(await ws.recv())
+        if msg["type"] != "hello":
+            raise StreamError(f"expected a hello message first, got {msg['type']!r}")
+        try:
+            hello = Hello.from_message(msg)
+        except (KeyError, TypeError, ValueError) as err:
+            raise StreamError(f"a malformed hello: {err!r}") from err
+        if self._expect is not None and hello.next_seq > self._expect:
+            raise StreamError(
+                f"the server resumed at frame {hello.next_seq}, frame {self._expect} is missing"
+            )
+        self.hello = hello
+        if self._expect is None:
+            self._expect = hello.next_seq
+        if self.start_seq is None:
+            self.start_seq = self.next_seq = hello.next_seq
+
+    def _accept(self, data: bytes | str) -> Frame | None:
+        """The frame in `data` if it is the next one; None for a repeat or another message."""
+        received = time.monotonic()
+        msg = _decode(data)
+        if msg["type"] != "frame":
+            return None  # a later protocol may add message types
+        seq = msg.get("seq")
+        if not isinstance(seq, int):
+            raise StreamError(f"a frame message without a whole seq: {seq!r}")
+        assert self._expect is not None  # set by the hello
+        if seq < self._expect:
+            return None
+        if seq > self._expect:
+            raise StreamError(f"frame {seq} arrived where frame {self._expect} was expected")
+        try:
+            frame = Frame.from_message(msg, received)
+        except (KeyError, TypeError, ValueError) as err:
+            raise StreamError(f"a malformed frame {seq}: {err!r}") from err
+        self._expect = seq + 1
+        return frame
+
+
+async def _close(ws: ClientConnection) -> None:
+    """Close the connection, reading on meanwhile.
+
+    websockets stops reading the socket while its queue of unread messages is full, so a
+    plain close() with frames still arriving waits for the server's close frame until
+    close_timeout; reading and dropping the frames lets the close frame through at once.
+    """
+    closing = asyncio.ensure_future(ws.close())
+
+    def abort_if_failed(done: asyncio.Future[None]) -> None:
+        if done.cancelled() or done.exception() is not None:
+            ws.transport.abort()  # so the loop below ends: recv() raises ConnectionClosed
+
+    closing.add_done_callback(abort_if_failed)
+    try:
+        while True:
+            await ws.recv()
+    except ConnectionClosed:
+        pass
+    finally:
+        await closing
+
+
+def _decode(data: bytes | str) -> dict[str, Any]:
+    try:
+        return decode_message(data)
+    except ValueError as err:  # msgpack's and json's errors are ValueErrors
+        raise StreamError(f"a malformed stream message: {err}") from err
