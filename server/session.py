@@ -71,7 +71,7 @@ class Session:
         next_seq: int = 0,
     ) -> None:
         self.id = session_id
-        self.token = secrets.token_urlsafe(24)
+        self.token = secrets.token_hex(20)  # hex: never starts with "-" (command lines)
         self.seed = seed
         self.s = frames_per_step
         self.fps = fps
