@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import _thread
 import asyncio
+import signal
 import threading
 from pathlib import Path
 from typing import Any
@@ -198,6 +199,16 @@ def test_a_timed_out_wait_for_a_frame_loses_nothing(live: LiveServer) -> None:
 
 
 def test_ctrl_c_while_waiting_for_a_frame_leaves_the_stream_closable(live: LiveServer) -> None:
+    # A shell starts background jobs with SIGINT ignored, and interrupt_main() does nothing
+    # then: give the test Python's own handler whatever started it.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _ctrl_c_scenario(live)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _ctrl_c_scenario(live: LiveServer) -> None:
     with Client(live.url) as client:
         session = client.create_session(seed=12)
         stream = session.frames(pace="realtime")
@@ -206,6 +217,8 @@ def test_ctrl_c_while_waiting_for_a_frame_leaves_the_stream_closable(live: LiveS
         timer.start()
         with pytest.raises(KeyboardInterrupt):
             for frame in stream:  # 30 frames a second: interrupted while waiting, mostly
+                if len(frames) > 300:
+                    break  # the interrupt never came: fail below instead of hanging
                 frames.append(frame)
         timer.join()
         stream.close()
