@@ -16,7 +16,9 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="port tedi-serve listens on (0: any free)")
     model: str | None = Field(None, description="checkpoint file; unset: the bundled default")
     device: str = Field("cpu", description="torch device of the engine: cpu, cuda, cuda:1, ...")
-    threads: int = Field(0, ge=0, description="torch CPU threads for the engine (0: torch's own)")
+    threads: int = Field(
+        1, ge=0, description="torch CPU threads for the engine (0: torch's own choice)"
+    )
     clips_dir: str | None = Field(
         None, description="extra folder of BVH clips offered by name as primers and guides"
     )

@@ -119,7 +119,7 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p.add_argument("--seconds", type=float, default=20.0, help="realtime phase (default 20)")
     p.add_argument("--fast-seconds", type=float, default=5.0, help="fast phase (default 5)")
     p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads of the server (2)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of the server (1)")
     p.add_argument(
         "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
     )
