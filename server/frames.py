@@ -14,6 +14,7 @@ Decoding runs in the engine's thread, once per tick for every frame the tick pro
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -25,7 +26,7 @@ from torch import Tensor
 from tedi_core.checkpoint import TediModel
 from tedi_core.features import decode
 from tedi_core.rotations import matrix_to_quat
-from tedi_core.skeleton import forward_kinematics
+from tedi_core.skeleton import Skeleton, forward_kinematics
 
 WireFormat = Literal["msgpack", "json"]
 
@@ -37,7 +38,16 @@ class Frame:
     root: np.ndarray  # (3,) float32
     rotations: np.ndarray  # (J, 4) float32
     contacts: np.ndarray  # (4,) float32
-    positions: np.ndarray  # (J, 3) float32
+    skeleton: Skeleton
+    local: Tensor  # (J, 3, 3) float64 local rotations, kept for positions
+    world_root: Tensor  # (3,) float64
+
+    @functools.cached_property
+    def positions(self) -> np.ndarray:
+        """(J, 3) float32 global joint positions, computed on first use: only clients that ask
+        for positions pay the forward kinematics, once per frame whatever their number."""
+        _, pos = forward_kinematics(self.skeleton, self.local, self.world_root)
+        return pos.float().numpy()
 
     def message(self, positions: bool) -> dict[str, Any]:
         msg: dict[str, Any] = {
@@ -63,10 +73,9 @@ def decode_frames(
     """
     raw = model.normalizer.denormalize(normalised.detach().cpu().double())
     rotations, root = decode(raw, model.skeleton, origins.double())  # (B, N, J, 3, 3), (B, N, 3)
-    _, positions = forward_kinematics(model.skeleton, rotations, root)
     quats = matrix_to_quat(rotations).float().numpy()
     contacts = raw[..., model.layout.contacts].clamp(0, 1).float().numpy()
-    root_np, pos_np = root.float().numpy(), positions.float().numpy()
+    root_np = root.float().numpy()
     frames = [
         [
             Frame(
@@ -75,7 +84,9 @@ def decode_frames(
                 root=root_np[b, i],
                 rotations=quats[b, i],
                 contacts=contacts[b, i],
-                positions=pos_np[b, i],
+                skeleton=model.skeleton,
+                local=rotations[b, i],
+                world_root=root[b, i],
             )
             for i in range(raw.shape[1])
         ]

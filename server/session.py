@@ -184,4 +184,3 @@ def new_session_id() -> str:
 
 def history_frames(history_s: float, fps: float) -> int:
     return max(1, math.ceil(history_s * fps))
-
