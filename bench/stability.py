@@ -8,6 +8,9 @@ A frozen character reads near 0 on both ratios, however smoothly its root glides
     python bench/stability.py --checkpoint runs/default/model.pt \
         --data ../shared/data/bandai-namco --frames 9000 \
         --json docs/figures/stability.json --filmstrips docs/figures
+
+With `--foot-lock` each minute also reports `foot_skate_ratio_locked`, the skating of the same
+frames after the foot lock (tedi_core/footlock.py), and the filmstrips show the locked motion.
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ from tedi_core.bvh import read_bvh
 from tedi_core.checkpoint import load_model
 from tedi_core.dataset import load_corpus
 from tedi_core.features import decode_motion
-from tedi_core.generate import generate_motion
+from tedi_core.footlock import FootLockConfig
+from tedi_core.generate import decode_generated, generate_features
 from tedi_core.metrics import foot_skate, root_relative_speed, window_variance
 from tedi_core.primer import primer_from_bvh
 from tedi_core.render import filmstrip
@@ -66,6 +70,12 @@ def main() -> int:
     parser.add_argument(
         "--temperature", type=float, help="sampling temperature (default: the model's advice)"
     )
+    parser.add_argument(
+        "--foot-lock",
+        action="store_true",
+        help="also report foot skate after the foot lock (tedi_core/footlock.py) and draw the "
+        "filmstrips of the locked motion",
+    )
     args = parser.parse_args()
     model = load_model(args.checkpoint)
     fps = model.config.fps
@@ -76,7 +86,7 @@ def main() -> int:
     for kind, name in [*PRIMERS.items(), ("cold start", None)]:
         primer = primer_from_bvh(read_bvh(files[name]), model.skeleton, fps) if name else None
         with tqdm(total=args.frames, desc=kind, unit="frame", file=sys.stderr) as bar:
-            motion = generate_motion(
+            feats = generate_features(
                 model,
                 args.frames,
                 args.seed,
@@ -84,6 +94,10 @@ def main() -> int:
                 on_step=bar.update,
                 temperature=args.temperature,
             )
+        motion = decode_generated(model, feats, primer)
+        locked = (
+            decode_generated(model, feats, primer, FootLockConfig()) if args.foot_lock else None
+        )
         rows = []
         for start in range(0, motion.num_frames - minute + 1, minute):
             part = motion.slice(start, start + minute)
@@ -97,6 +111,16 @@ def main() -> int:
                         float(window_variance(part).mean()) / ref["window_variance"], 3
                     ),
                     "foot_skate_ratio": round(foot_skate(part) / ref["foot_skate"], 2),
+                    **(
+                        {}
+                        if locked is None
+                        else {
+                            "foot_skate_ratio_locked": round(
+                                foot_skate(locked.slice(start, start + minute)) / ref["foot_skate"],
+                                2,
+                            )
+                        }
+                    ),
                     "finite": bool(torch.isfinite(part.root_positions).all()),
                     "root_height": [
                         round(float(part.root_positions[:, 1].min()), 1),
@@ -110,12 +134,14 @@ def main() -> int:
             out = Path(args.filmstrips)
             out.mkdir(parents=True, exist_ok=True)
             slug = kind.split(" ")[0]
+            shown = motion if locked is None else locked
             filmstrip(
-                motion.slice(max(0, motion.num_frames - 240), motion.num_frames),
+                shown.slice(max(0, shown.num_frames - 240), shown.num_frames),
                 out / f"filmstrip-{slug}.png",
                 panels=12,
                 rows=1,
-                title=f"{kind}: last 8 s of {args.frames / fps / 60:.1f} min, seed {args.seed}",
+                title=f"{kind}: last 8 s of {args.frames / fps / 60:.1f} min, seed {args.seed}"
+                + (", foot lock" if locked is not None else ""),
             )
     sampling = {"temperature": args.temperature, **model.metadata.get("sampling", {})}
     if args.temperature is not None:
@@ -125,6 +151,7 @@ def main() -> int:
         "frames": args.frames,
         "seed": args.seed,
         "sampling": sampling,
+        "foot_lock": args.foot_lock,
         "runs": runs,
     }
     text = json.dumps(report, indent=2)

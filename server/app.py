@@ -24,6 +24,7 @@ from fastapi.responses import PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from tedi_core.checkpoint import TediModel, load_model
+from tedi_core.footlock import FootLockConfig
 from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
 from tedi_core.primer import Primer
 from tedi_core.sampler import Stream
@@ -92,6 +93,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         max_batch=settings.max_batch,
         lookahead=settings.lookahead_frames,
         warmup_steps=settings.warmup_steps,
+        foot_lock=FootLockConfig() if settings.foot_lock else None,
     )
     state = ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 
@@ -193,6 +195,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 session = snapshot.restore(
                     body.snapshot, model, engine.samplers[s], session_id, state.history(fps)
                 )
+                session.foot_lock = engine.new_foot_lock(body.snapshot.get("foot_lock"))
             except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
                 raise ApiError(422, f"snapshot refused: {err}") from err
         else:
@@ -218,6 +221,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 controller,
                 state.history(fps),
                 primer_name=name,
+                foot_lock=engine.new_foot_lock(),
             )
         engine.add(session)
         state.metrics.sessions.set(len(engine.sessions))
@@ -266,6 +270,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             session.origin = controller.origin.clone()
             session.primer_name = name
             session.trajectory = None
+            session.foot_lock = engine.new_foot_lock()  # the root jumps to the primer's end
             return PrimerSet(
                 starts_at=session.next_seq,
                 primer_frames=int(primer.features.shape[0]),

@@ -16,11 +16,12 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import torch
 
 from tedi_core.checkpoint import TediModel
+from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.guidance import Controller
 from tedi_core.primer import Primer
 from tedi_core.sampler import RollingSampler, Stream
@@ -41,12 +42,14 @@ class Engine:
         max_batch: int = 64,
         lookahead: int = 8,
         warmup_steps: int = 8,
+        foot_lock: FootLockConfig | None = None,
     ) -> None:
         self.model = model
         self.metrics = metrics
         self.device = torch.device(device)
         self.max_batch = max_batch
         self.lookahead = lookahead
+        self.foot_lock = foot_lock  # None: streams go out as generated
         self.samplers = {
             s: RollingSampler(model, s, device=self.device) for s in model.config.frames_per_step
         }
@@ -93,6 +96,10 @@ class Engine:
             )
         controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
         return stream, controller
+
+    def new_foot_lock(self, state: dict[str, Any] | None = None) -> FootLock | None:
+        """A session's foot lock (from a snapshot's `state`); None when off or legless."""
+        return foot_lock_for(self.model.skeleton, self.foot_lock, state)
 
     def add(self, session: Session) -> None:
         with self.lock:
@@ -160,6 +167,8 @@ class Engine:
                         torch.stack([x.origin for x, _ in done]),
                         [x.next_seq for x, _ in done],
                         [x.fps for x, _ in done],
+                        [x.foot_lock for x, _ in done],
+                        [x.guide_spans() for x, _ in done],
                     )
                     for (session, _), new, origin in zip(done, frames, origins, strict=True):
                         session.append(new, origin)

@@ -6,16 +6,21 @@ A frame is the pose of one instant of a session's stream (docs/protocol.md, "Fra
     t          stream time in seconds, seq / fps
     root       world position (x, y, z) of the skeleton's root joint, the model's units
     rotations  (J, 4) local rotation of every joint as a unit quaternion (w, x, y, z)
-    contacts   (4,) foot contact labels in [0, 1]: left heel, left toe, right heel, right toe
+    contacts   (4,) foot contact labels in [0, 1]: left heel, left toe, right heel, right toe,
+               as generated (they drive the foot lock, which corrects the legs' rotations)
     positions  (J, 3) global joint positions, sent only to clients that ask for them
 
-Decoding runs in the engine's thread, once per tick for every frame the tick produced.
+Decoding runs in the engine's thread, once per tick for every frame the tick produced. A
+stream's foot lock (tedi_core/footlock.py) corrects its frames there, in order, before anything
+is encoded: rotations and positions are the corrected pose; frames held for a guide are not
+touched.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -25,6 +30,7 @@ from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.features import decode
+from tedi_core.footlock import FootLock, held_frames, run_locks
 from tedi_core.rotations import matrix_to_quat
 from tedi_core.skeleton import Skeleton, forward_kinematics
 
@@ -64,17 +70,35 @@ class Frame:
 
 
 def decode_frames(
-    model: TediModel, normalised: Tensor, origins: Tensor, first_seqs: list[int], fps: list[float]
+    model: TediModel,
+    normalised: Tensor,
+    origins: Tensor,
+    first_seqs: list[int],
+    fps: list[float],
+    locks: Sequence[FootLock | None] | None = None,
+    guides: Sequence[Sequence[tuple[int, int]]] | None = None,
 ) -> tuple[list[list[Frame]], Tensor]:
     """Frames of B streams' normalised (B, N, C) features, all decoded in one batch.
 
-    origins (B, 2): each stream's root ground position before its first frame here. Returns
-    per stream its N frames, and the new origins (B, 2): the last frames' ground positions.
+    origins (B, 2): each stream's root ground position before its first frame here. locks: each
+    stream's foot lock (None: none), advanced through these frames; guides: each stream's guide
+    spans [start, stop) in seqs, which its lock leaves alone. Returns per stream its N frames,
+    and the new origins (B, 2): the last frames' ground positions.
     """
     raw = model.normalizer.denormalize(normalised.detach().cpu().double())
     rotations, root = decode(raw, model.skeleton, origins.double())  # (B, N, J, 3, 3), (B, N, 3)
+    labels = raw[..., model.layout.contacts].clamp(0, 1)  # (B, N, 4)
+    n = raw.shape[1]
+    if locks is not None:
+        holds = [
+            held_frames(first, n, guides[b] if guides else [], lock.config.ease_frames)
+            if lock is not None
+            else []
+            for b, (first, lock) in enumerate(zip(first_seqs, locks, strict=True))
+        ]
+        rotations = run_locks(locks, rotations, root, labels, holds)
     quats = matrix_to_quat(rotations).float().numpy()
-    contacts = raw[..., model.layout.contacts].clamp(0, 1).float().numpy()
+    contacts = labels.float().numpy()
     root_np = root.float().numpy()
     frames = [
         [
@@ -88,7 +112,7 @@ def decode_frames(
                 local=rotations[b, i],
                 world_root=root[b, i],
             )
-            for i in range(raw.shape[1])
+            for i in range(n)
         ]
         for b, (first, rate) in enumerate(zip(first_seqs, fps, strict=True))
     ]

@@ -23,6 +23,7 @@ from typing import Literal
 
 from torch import Tensor
 
+from tedi_core.footlock import FootLock
 from tedi_core.guidance import Controller
 from tedi_core.sampler import Stream
 from tedi_server.frames import Frame
@@ -69,6 +70,7 @@ class Session:
         history_frames: int,
         primer_name: str | None = None,
         next_seq: int = 0,
+        foot_lock: FootLock | None = None,
     ) -> None:
         self.id = session_id
         self.token = secrets.token_hex(20)  # hex: never starts with "-" (command lines)
@@ -82,6 +84,7 @@ class Session:
         self.sent_seq = next_seq  # every frame before this has been sent to some client
         self.origin = controller.origin.clone()  # root ground position before frame next_seq
         self.primer_name = primer_name
+        self.foot_lock = foot_lock  # advanced by the engine with every frame it decodes
         self.ring: deque[Frame] = deque(maxlen=history_frames)
         self.guides: dict[int, GuideRecord] = {}
         self.guide_ids = itertools.count(1)
@@ -162,6 +165,10 @@ class Session:
     def earliest_seq(self) -> int:
         """The first seq a guide or trajectory sent now can still reach."""
         return self.offset + self.controller.earliest_frame
+
+    def guide_spans(self) -> list[tuple[int, int]]:
+        """[start, stop) seqs of every guide not cancelled: frames the foot lock leaves alone."""
+        return [(g.start, g.stop) for g in self.guides.values() if not g.cancelled]
 
     def pending_guides(self) -> list[GuideRecord]:
         return [

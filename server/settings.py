@@ -57,3 +57,6 @@ class Settings(BaseSettings):
         64 * 1024, ge=1024, description="largest WebSocket message a client may send"
     )
     max_clients_per_session: int = Field(8, ge=1, description="WebSocket watchers per session")
+    foot_lock: bool = Field(
+        True, description="keep planted feet in place (contact-driven leg IK, tedi_core.footlock)"
+    )

@@ -1,7 +1,8 @@
 """A session's complete state as JSON, and a session rebuilt from it (drain and move servers).
 
 The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
-pins), its schedule (guides, trajectory path, origin) and the session's counters, so a session
+pins), its schedule (guides, trajectory path, origin), its foot lock's state (None where it
+has none; the restoring server builds the lock, app.py) and the session's counters, so a session
 made from it emits the frames the original would have emitted next, bit for bit, on any server
 running the same model (checked by the model's step and data fingerprint). Frames already
 emitted are not part of it: a client resumes from `next_seq`.
@@ -87,6 +88,7 @@ def take(session: Session, model: TediModel) -> dict[str, Any]:
             for g in session.guides.values()
         ],
         "trajectory": None if session.trajectory is None else list(session.trajectory),
+        "foot_lock": None if session.foot_lock is None else session.foot_lock.state(),
     }
 
 

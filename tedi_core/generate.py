@@ -2,7 +2,9 @@
 
 The streaming server does the same stepping for many sessions at once; this is the single
 stream, as-fast-as-possible path used by `tedi-generate` and the evaluation. Guides and a
-trajectory (guidance.py) are scheduled on the stream before its first step.
+trajectory (guidance.py) are scheduled on the stream before its first step. With a foot lock
+config the decoded motion goes through the foot lock (footlock.py), as the server's frames do,
+leaving the guides' frames as generated.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.features import decode_motion
+from tedi_core.footlock import FootLockConfig, foot_lock_for, held_frames
 from tedi_core.guidance import Controller, Guide, Trajectory
 from tedi_core.motion import Motion
 from tedi_core.primer import Primer
@@ -59,10 +62,28 @@ def generate_features(
     return model.normalizer.denormalize(normalised)
 
 
-def decode_generated(model: TediModel, features: Tensor, primer: Primer | None = None) -> Motion:
-    """Generated (N, C) features as a Motion, continuing from the primer's root position."""
+def decode_generated(
+    model: TediModel,
+    features: Tensor,
+    primer: Primer | None = None,
+    foot_lock: FootLockConfig | None = None,
+    guides: Sequence[Guide] = (),
+) -> Motion:
+    """Generated (N, C) features as a Motion, continuing from the primer's root position.
+
+    With `foot_lock`, planted feet are held by a foot lock run over the frames in order (a
+    no-op on a skeleton without leg chains); the `guides`' frames are left as generated.
+    """
     origin = None if primer is None else primer.end_xz.double()
-    return decode_motion(features.double(), model.skeleton, model.config.fps, origin)
+    motion = decode_motion(features.double(), model.skeleton, model.config.fps, origin)
+    lock = foot_lock_for(model.skeleton, foot_lock)
+    if lock is None:
+        return motion
+    spans = [(g.start, g.start + g.features.shape[0]) for g in guides]
+    hold = held_frames(0, motion.num_frames, spans, lock.config.ease_frames)
+    contacts = features[:, model.layout.contacts].double().clamp(0, 1)
+    rotations = lock.run(motion.rotations, motion.root_positions, contacts, hold)
+    return Motion(motion.skeleton, rotations, motion.root_positions, motion.fps)
 
 
 def generate_motion(
@@ -76,8 +97,11 @@ def generate_motion(
     guides: Sequence[Guide] = (),
     trajectory: Trajectory | None = None,
     temperature: float | None = None,
+    foot_lock: FootLockConfig | None = None,
 ) -> Motion:
-    """The generated frames as a Motion, continuing from the primer's root position."""
+    """The generated frames as a Motion, continuing from the primer's root position.
+
+    `foot_lock` as in decode_generated (None: the frames as generated)."""
     feats = generate_features(
         model,
         frames,
@@ -89,4 +113,4 @@ def generate_motion(
         trajectory=trajectory,
         temperature=temperature,
     )
-    return decode_generated(model, feats, primer)
+    return decode_generated(model, feats, primer, foot_lock, guides)

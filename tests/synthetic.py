@@ -38,3 +38,16 @@ def write_corpus(folder: Path, clips: int, fps: float, base_frames: int = 40) ->
         write_bvh(path, synthetic_clip(frames=base_frames + 10 * i, fps=fps, seed=i).to_bvh())
         path.with_suffix(".json").write_text(json.dumps({"content": "walk", "style": f"s{i % 3}"}))
     return folder
+
+
+LEGGED_NAMES = ("Hips", "Spine", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L")
+LEGGED_NAMES += ("UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R")
+LEGGED_OFFSETS = [[0, 0, 0], [0, 20, 0], [10, -5, 0], [0, -40, 0], [0, -40, 0], [0, -5, 10]]
+LEGGED_OFFSETS += [[-10, -5, 0], [0, -40, 0], [0, -40, 0], [0, -5, 10]]
+
+
+def legged_skeleton() -> Skeleton:
+    """Hips with a spine and two hip-knee-ankle-toe legs (the foot lock's chains), centimetres."""
+    parents = (-1, 0, 0, 2, 3, 4, 0, 6, 7, 8)
+    offsets = np.array(LEGGED_OFFSETS, dtype=np.float64)
+    return Skeleton(LEGGED_NAMES, parents, offsets, (None,) * len(LEGGED_NAMES), 0)

@@ -1,8 +1,10 @@
 """`tedi-generate`: write a generated motion to BVH or NPZ, from a primer or from a cold start.
 
 Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) steer the stream
-(guidance.py). A `.npz` output holds `features` (N, C) raw, `root_positions` (N, 3),
-`rotations_quat` (N, J, 4) local rotations as w, x, y, z, `fps` and `joint_names` (J,).
+(guidance.py). Planted feet are held by the foot lock (footlock.py) unless `--no-foot-lock`.
+A `.npz` output holds `features` (N, C) raw, as generated, `root_positions` (N, 3),
+`rotations_quat` (N, J, 4) local rotations as w, x, y, z (after the foot lock), `fps` and
+`joint_names` (J,).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from tqdm import tqdm
 
 from tedi_core.bvh import BvhError, read_bvh, write_bvh
 from tedi_core.checkpoint import CheckpointError, TediModel, load_model
+from tedi_core.footlock import FootLockConfig
 from tedi_core.generate import decode_generated, generate_features
 from tedi_core.guidance import Guide, Trajectory, trajectory_from_json
 from tedi_core.metrics import summary
@@ -62,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE.json",
         help='root path to follow: {"start": n, "xz": [[x, z], ...], "height": [...]}',
     )
+    parser.add_argument(
+        "--no-foot-lock",
+        action="store_true",
+        help="write the legs as generated: no contact-driven foot lock (on by default, it keeps "
+        "planted feet in place; guide frames are never changed)",
+    )
     parser.add_argument("--filmstrip", metavar="PNG", help="also draw the motion as a filmstrip")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser
@@ -89,7 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 guides=guides,
                 trajectory=trajectory,
             )
-        motion = decode_generated(model, features, primer)
+        lock = None if args.no_foot_lock else FootLockConfig()
+        motion = decode_generated(model, features, primer, lock, guides)
         if args.out.endswith(".npz"):
             write_npz(args.out, features, motion)
         else:
@@ -105,7 +115,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BvhError, CheckpointError, FileNotFoundError, ValueError) as err:
         print(f"tedi-generate: error: {err}", file=sys.stderr)
         return 2
-    figures = {"out": args.out, "seed": args.seed, "primer": args.primer, **summary(motion)}
+    figures = {
+        "out": args.out,
+        "seed": args.seed,
+        "primer": args.primer,
+        "foot_lock": not args.no_foot_lock,
+        **summary(motion),
+    }
     if args.json:
         print(json.dumps(figures, indent=2))
     else:

@@ -18,6 +18,7 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.config import ModelConfig
 from tedi_core.features import FeatureLayout
 from tedi_core.normalizer import Normalizer
+from tedi_core.skeleton import Skeleton
 from tedi_core.unet import Unet1D, UnetConfig
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
@@ -26,8 +27,10 @@ from tests.synthetic import synthetic_clip
 K = 16
 
 
-def tiny_model(window: int = K) -> TediModel:
-    layout = FeatureLayout(7)
+def tiny_model(window: int = K, skeleton: Skeleton | None = None) -> TediModel:
+    """An untrained model of the synthetic skeleton (or `skeleton`); contacts centred on 0.5."""
+    skel = skeleton or synthetic_clip(4, 30.0, 0).skeleton
+    layout = FeatureLayout(skel.num_joints)
     unet = UnetConfig(
         channels=layout.channels,
         num_levels=window,
@@ -40,9 +43,9 @@ def tiny_model(window: int = K) -> TediModel:
     config = ModelConfig(window=window, frames_per_step=(1, 2, 4), unet=unet, target="v")
     torch.manual_seed(0)
     network = Unet1D(unet).eval()
-    skel = synthetic_clip(4, 30.0, 0).skeleton
     mean = torch.zeros(layout.channels)
     mean[layout.root_height] = 90.0
+    mean[layout.contacts] = 0.5
     norm = Normalizer(mean, torch.ones(layout.channels))
     return TediModel(config, network, skel, layout, norm, 7, {"data_fingerprint": "tiny"})
 
@@ -90,8 +93,9 @@ def run_server(app: FastAPI) -> Iterator[str]:
         thread.join(timeout=10)
 
 
-def make_server(**settings: Any) -> Iterator[LiveServer]:
-    app = create_app(Settings(**{"history_s": 10.0, "max_lag_s": 5.0, **settings}), tiny_model())
+def make_server(model: TediModel | None = None, **settings: Any) -> Iterator[LiveServer]:
+    settings = {"history_s": 10.0, "max_lag_s": 5.0, **settings}
+    app = create_app(Settings(**settings), model or tiny_model())
     for url in run_server(app):
         with httpx.Client(base_url=url, timeout=10) as http:
             yield LiveServer(url, app, http)

@@ -24,7 +24,7 @@ from tedi_server.frames import decode_frames, decode_message
 from tedi_server.settings import Settings
 from tests.core.test_guidance import SnapDenoiser
 from tests.server.conftest import LiveServer, make_server, run_server, tiny_model
-from tests.synthetic import synthetic_clip
+from tests.synthetic import legged_skeleton, synthetic_clip
 
 
 def frames(ws: ClientConnection, n: int) -> list[dict[str, Any]]:
@@ -194,6 +194,36 @@ def test_snapshot_and_restore_continue_the_same_frames_bit_for_bit(live: LiveSer
             assert hello(ws)["next_seq"] == nxt
             restored = frames(ws, 60)
     assert restored == original
+
+
+def test_snapshot_and_restore_continue_the_foot_lock_bit_for_bit() -> None:
+    """With legs to lock, the lock's state travels in the snapshot and the copy's frames are
+    the original's; the frames carry the corrected legs (they differ from the raw decode)."""
+    model = tiny_model(skeleton=legged_skeleton())
+    for live in make_server(model):
+        s = live.create(seed=8)
+        with connect(live.stream_url(s, pace="fast")) as ws:
+            hello(ws)
+            frames(ws, 30)
+        time.sleep(0.2)  # let the engine finish the lookahead: the stream is idle now
+        data = live.http.get(f"/sessions/{s['id']}/snapshot", headers=live.auth(s)).json()
+        with connect(live.stream_url(s, pace="fast", resume=data["next_seq"] - 1)) as ws:
+            hello(ws)
+            original = frames(ws, 60)
+    assert data["foot_lock"] is not None
+    for other in make_server(tiny_model(skeleton=legged_skeleton())):
+        copy = other.create(snapshot=data)
+        with connect(other.stream_url(copy, pace="fast")) as ws:
+            hello(ws)
+            restored = frames(ws, 60)
+    assert restored == original
+    for other in make_server(tiny_model(skeleton=legged_skeleton()), foot_lock=False):
+        copy = other.create(snapshot=data)
+        with connect(other.stream_url(copy, pace="fast")) as ws:
+            hello(ws)
+            raw = frames(ws, 60)
+    assert [m["rotations"] for m in raw] != [m["rotations"] for m in original]
+    assert [m["contacts"] for m in raw] == [m["contacts"] for m in original]
 
 
 def test_websocket_refusals_have_their_close_codes(live: LiveServer) -> None:
