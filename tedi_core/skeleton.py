@@ -136,7 +136,7 @@ class Skeleton:
         """(left heel, left toe, right heel, right toe) found from the joint names."""
         found: list[int] = []
         for side in ("left", "right"):
-            candidates = [j for j, n in enumerate(self.names) if _side_of(n) == side]
+            candidates = [j for j, n in enumerate(self.names) if side_of(n) == side]
             heel = _first_match(self.names, candidates, _HEEL_WORDS)
             toe = _first_match(self.names, candidates, _TOE_WORDS)
             if heel is None or toe is None or heel == toe:
@@ -280,7 +280,8 @@ def _mirrored_name(name: str) -> str | None:
     return None
 
 
-def _side_of(name: str) -> str | None:
+def side_of(name: str) -> str | None:
+    """The side ("left", "right" or None) from a joint name's marker: Foot_L, LeftFoot, L_Foot."""
     for pattern in _SIDE_PATTERNS:
         m = pattern.match(name)
         if m is not None:

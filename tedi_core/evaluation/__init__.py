@@ -1,0 +1,10 @@
+"""Evaluation: metrics of generated motion against real data, baselines, and the report.
+
+    bodyparts.py  which joint is a hand, a knee, ... found by name and hierarchy
+    features.py   per-window kinetic and geometric feature vectors
+    scores.py     FID, diversity, divergence, jerk at transitions, collapse curves, skating
+    outpaint.py   the fixed-window diffusion baseline made long by outpainting
+    report.py     `tedi-eval report`: generate every method, score it, write docs/evaluation.md
+
+Definitions of every metric: docs/evaluation.md.
+"""

@@ -1,0 +1,75 @@
+"""The report's plots: collapse curves of every method, and jerk around the seams."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+
+from tedi_core.evaluation import scores
+from tedi_core.metrics import jerk
+
+if TYPE_CHECKING:
+    from tedi_core.evaluation.report import Run
+
+SEAM_SPAN = 15  # frames either side of a seam in the seam plot
+
+
+def _pyplot():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def collapse_plot(runs: Sequence[Run], ref: scores.Reference, path: Path) -> None:
+    """Speed and window-variance ratios over time (mean over seeds), reference line at 1."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for run in runs:
+        speed, variance = scores.collapse_ratios(run.motions, ref)
+        for ax, curve in zip(axes, (speed, variance), strict=True):
+            minutes = (torch.arange(curve.numel()) + 0.5) * scores.COLLAPSE_WINDOW / ref.fps / 60
+            ax.plot(minutes, curve, lw=1.2, label=run.method.name)
+    for ax, what in zip(axes, ("joint speed", "window variance"), strict=True):
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.axhline(0.5, color="tab:red", lw=0.8, ls=":")
+        ax.set_ylabel(f"{what} / real median")
+        ax.set_yscale("log")
+    axes[0].legend(fontsize=7, loc="lower left")
+    axes[1].set_xlabel("minutes into the stream")
+    fig.suptitle("Collapse curves (60-frame windows, mean of seeds); dotted: half the real median")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def seam_plot(runs: Sequence[Run], seams: Sequence[int], ref: scores.Reference, path: Path) -> None:
+    """Mean jerk curve aligned on the outpainting seams, for every method."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    offsets = torch.arange(-SEAM_SPAN, SEAM_SPAN)
+    for run in runs:
+        rows = []
+        for motion in run.motions:
+            j = jerk(motion).double()
+            rows += [
+                j[t + offsets] for t in seams if t - SEAM_SPAN >= 0 and t + SEAM_SPAN <= j.numel()
+            ]
+        if rows:
+            ax.plot(offsets, torch.stack(rows).mean(dim=0), lw=1.2, label=run.method.name)
+    ax.axhline(ref.jerk_mean, color="k", lw=0.8, ls="--", label="real mean jerk")
+    ax.axhline(ref.jerk_p95, color="tab:red", lw=0.8, ls=":", label="real 95th percentile")
+    ax.axvline(0, color="0.6", lw=0.8)
+    ax.set_xlabel("jerk frame relative to a seam (frame i spans frames i..i+3)")
+    ax.set_ylabel("mean jerk, sizes/s^3")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.set_title("Jerk around the outpainting seams (every K/2 frames), mean over seams and seeds")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
