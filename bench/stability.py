@@ -71,6 +71,11 @@ def main() -> int:
         "--temperature", type=float, help="sampling temperature (default: the model's advice)"
     )
     parser.add_argument(
+        "--smoothing",
+        type=int,
+        help="output smoothing half-width in frames (default: the model's advice; 0: off)",
+    )
+    parser.add_argument(
         "--foot-lock",
         action="store_true",
         help="also report foot skate after the foot lock (tedi_core/footlock.py) and draw the "
@@ -93,6 +98,7 @@ def main() -> int:
                 primer,
                 on_step=bar.update,
                 temperature=args.temperature,
+                smoothing=args.smoothing,
             )
         motion = decode_generated(model, feats, primer)
         locked = (
@@ -146,6 +152,8 @@ def main() -> int:
     sampling = {"temperature": args.temperature, **model.metadata.get("sampling", {})}
     if args.temperature is not None:
         sampling["temperature"] = args.temperature
+    if args.smoothing is not None:
+        sampling["smoothing"] = args.smoothing
     report = {
         "reference_real_median": ref,
         "frames": args.frames,

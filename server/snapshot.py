@@ -73,6 +73,7 @@ def take(session: Session, model: TediModel) -> dict[str, Any]:
                 for frame, (v, m, strict) in sorted(st.pending.items())
             ],
             "warmup_stride": st.warmup_stride,
+            "recent": None if st.recent is None else tensor_to_json(st.recent),
         },
         "controller": ctl.state(),
         "guides": [
@@ -160,6 +161,7 @@ def _restore(
         pin_strict=pin_strict.to(device),
         pending=pending,
         warmup_stride=int(s["warmup_stride"]),
+        recent=_recent(s.get("recent"), c, sampler),
     )
     controller = Controller(sampler, stream)
     controller.load_state(data["controller"])
@@ -191,3 +193,18 @@ def _restore(
     traj = data["trajectory"]
     session.trajectory = None if traj is None else (int(traj[0]), int(traj[1]))
     return session
+
+
+def _recent(data: Any, channels: int, sampler: RollingSampler) -> Tensor:
+    """The stream's smoothing history: (C, <= sampler.smoothing) float32, empty when absent."""
+    if data is None:
+        return torch.zeros(channels, 0, device=sampler.device)
+    recent = tensor_from_json(data, ("float32",))
+    if recent.ndim != 2 or recent.shape[0] != channels or recent.shape[1] > sampler.smoothing:
+        raise ValueError(
+            f"snapshot recent has shape {tuple(recent.shape)}, expected ({channels}, "
+            f"<= {sampler.smoothing})"
+        )
+    if not bool(torch.isfinite(recent).all()):
+        raise ValueError("snapshot recent holds values that are not finite")
+    return recent.to(sampler.device)

@@ -35,14 +35,15 @@ def generate_features(
     trajectory: Trajectory | None = None,
     warmup_stride: int | None = None,
     temperature: float | None = None,
+    smoothing: int | None = None,
 ) -> Tensor:
     """(frames, C) raw features of the first `frames` emitted frames of one stream.
 
     Raises guidance.ScheduleError when a guide or the trajectory cannot be honoured.
     `warmup_stride` as in RollingSampler.start (the server starts streams with a larger one);
-    `temperature` as in RollingSampler (None: the model's recommendation).
+    `temperature` and `smoothing` as in RollingSampler (None: the model's recommendation).
     """
-    sampler = RollingSampler(model, frames_per_step, temperature=temperature)
+    sampler = RollingSampler(model, frames_per_step, temperature=temperature, smoothing=smoothing)
     stream = sampler.start(seed, None if primer is None else primer.features, warmup_stride)
     controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
     for guide in guides:
@@ -97,6 +98,7 @@ def generate_motion(
     guides: Sequence[Guide] = (),
     trajectory: Trajectory | None = None,
     temperature: float | None = None,
+    smoothing: int | None = None,
     foot_lock: FootLockConfig | None = None,
 ) -> Motion:
     """The generated frames as a Motion, continuing from the primer's root position.
@@ -112,5 +114,6 @@ def generate_motion(
         guides=guides,
         trajectory=trajectory,
         temperature=temperature,
+        smoothing=smoothing,
     )
     return decode_generated(model, feats, primer, foot_lock, guides)

@@ -23,6 +23,14 @@ The low levels, where frames are finished, keep the exact posterior. A checkpoin
 recommended values in metadata["sampling"] = {"temperature": t, "hot_from": level}; they are
 the default, and 1 where absent.
 
+Smoothing. The network's x0 predictions jitter from frame to frame (its per-frame errors are
+nearly independent: on real windows noised to level 0 the predicted motion's jerk is about 20x
+the real one). With `smoothing` w > 0 each popped frame is replaced by a Gaussian-weighted mean
+(sigma w/2) of the w raw frames popped before it and the w frames after it as this step
+predicts them: a centred low-pass filter at no added latency, since the buffer holds those
+future frames anyway. Only the output is filtered; the buffer, and so the model's own
+continuation, is untouched. Default: metadata["sampling"]["smoothing"], else 0 (off).
+
 Starting. A stream never emits a frame the model has not fully denoised:
 - with no primer (cold start), the buffer starts as pure noise at the top level and is
   lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
@@ -64,6 +72,7 @@ class Stream:
     pending: dict[int, tuple[Tensor, Tensor, bool]] = field(default_factory=dict)
     # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
     warmup_stride: int = 1  # levels a position moves down per warm-up step (s: the paper's pace)
+    recent: Tensor | None = None  # (C, <= smoothing) the last raw popped frames, oldest first
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,7 @@ class RollingSampler:
         device: str | torch.device = "cpu",
         temperature: float | None = None,
         hot_from: int | None = None,
+        smoothing: int | None = None,
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -113,6 +123,12 @@ class RollingSampler:
         scale = torch.ones(self.k, device=self.device)  # per target level
         scale[max(0, self.hot_from) :] = self.temperature
         self.noise_scale = scale
+        self.smoothing = int(advised.get("smoothing", 0) if smoothing is None else smoothing)
+        if not 0 <= self.smoothing <= self.k - self.s:
+            raise ValueError(f"smoothing must lie in [0, {self.k - self.s}], got {self.smoothing}")
+        offsets = torch.arange(-self.smoothing, self.smoothing + 1, device=self.device)
+        sigma = max(self.smoothing, 1) / 2
+        self.kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)  # (2 w + 1,) Gaussian weights
 
     # -- starting ---------------------------------------------------------------------------
     def start(
@@ -138,6 +154,7 @@ class RollingSampler:
             pin_mask=torch.zeros(c, k, dtype=torch.bool, device=self.device),
             pin_strict=torch.zeros(k, dtype=torch.bool, device=self.device),
             warmup_stride=stride,
+            recent=torch.zeros(c, 0, device=self.device),
         )
         if primer is not None:
             if primer.ndim != 2 or primer.shape[1] != c or primer.shape[0] < 1:
@@ -236,7 +253,10 @@ class RollingSampler:
             st.buffer, st.levels = x_next, target
             return StepOutput(x0[:, :0].T, st.head, emitted=False)
         s = self.s
-        popped = x0[:, :s].T.clone()  # (s, C)
+        popped = self._smoothed(st, x0) if self.smoothing else x0[:, :s].T.clone()  # (s, C)
+        if self.smoothing:
+            recent = x0[:, :0] if st.recent is None else st.recent
+            st.recent = torch.cat([recent, x0[:, :s]], dim=1)[:, -self.smoothing :].clone()
         first = st.head
         fresh = torch.randn(self.channels, s, generator=st.generator, device=self.device)
         st.buffer = torch.cat([x_next[:, s:], fresh], dim=1)
@@ -249,3 +269,24 @@ class RollingSampler:
             values, mask, strict = st.pending.pop(frame)
             self.pin(st, frame, values, mask, strict)
         return StepOutput(popped, first, emitted=first >= 0)
+
+    def _smoothed(self, st: Stream, x0: Tensor) -> Tensor:
+        """(s, C) the popped frames, each a Gaussian-weighted mean of its neighbours.
+
+        Neighbours before it are the stream's last raw popped frames, after it this step's x0
+        predictions of the next `smoothing` buffer positions (the lookahead the buffer has
+        anyway: no latency is added). Weights are renormalised where history is short; pinned
+        primer frames (strict) pop unchanged.
+        """
+        w, s = self.smoothing, self.s
+        recent = x0[:, :0] if st.recent is None else st.recent
+        seq = torch.cat([recent, x0[:, : s + w]], dim=1)  # (C, h + s + w)
+        h = recent.shape[1]
+        out = []
+        for j in range(s):
+            centre = h + j
+            lo = max(0, centre - w)
+            weights = self.kernel[lo - centre + w :]
+            value = (seq[:, lo : centre + w + 1] * weights).sum(dim=1) / weights.sum()
+            out.append(torch.where(st.pin_strict[j], x0[:, j], value))
+        return torch.stack(out)

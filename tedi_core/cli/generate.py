@@ -66,6 +66,18 @@ def build_parser() -> argparse.ArgumentParser:
         help='root path to follow: {"start": n, "xz": [[x, z], ...], "height": [...]}',
     )
     parser.add_argument(
+        "--temperature",
+        type=float,
+        help="noise scale on the hot buffer levels (default: the model's advice, 1.25 for the "
+        "bundled model; 1 is the exact posterior)",
+    )
+    parser.add_argument(
+        "--smoothing",
+        type=int,
+        help="output smoothing half-width in frames, using the buffer's lookahead (default: the "
+        "model's advice, 3 for the bundled model; 0: the raw predictions)",
+    )
+    parser.add_argument(
         "--no-foot-lock",
         action="store_true",
         help="write the legs as generated: no contact-driven foot lock (on by default, it keeps "
@@ -97,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 on_step=bar.update,
                 guides=guides,
                 trajectory=trajectory,
+                temperature=args.temperature,
+                smoothing=args.smoothing,
             )
         lock = None if args.no_foot_lock else FootLockConfig()
         motion = decode_generated(model, features, primer, lock, guides)

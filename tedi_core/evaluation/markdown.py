@@ -84,7 +84,10 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         "",
         f"Every generated row: {report['seeds']} seeds x {report['minutes']:g} min at "
         f"{report['fps']:g} fps from one walking primer (K = {report['window']}); "
-        f"{report['seam_frames']} seams per stream. Run time {report['wall_seconds'] / 60:.1f} "
+        f"{report['seam_frames']} seams per stream. TEDi rows without a suffix sample as the "
+        f"checkpoint advises ({_advice(report)}); *raw* rows use T = 1 (the exact posterior) and "
+        "no output smoothing, as the baselines do. "
+        f"Run time {report['wall_seconds'] / 60:.1f} "
         f"min with {report['threads']} torch thread(s). Checkpoints: "
         + ", ".join(f"{k}: `{v}`" for k, v in report["checkpoints"].items())
         + ". All figures also in `docs/figures/evaluation.json`.",
@@ -98,6 +101,10 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         "![collapse curves](figures/eval-collapse.png)",
         "",
         "![jerk around seams](figures/eval-seams.png)",
+        "",
+        "## Filmstrips (a pose every 3 s, seed 0)",
+        "",
+        *[f"![{Path(f).stem}]({f})" for f in report["filmstrips"]],
         "",
         "## Control (TEDi, s = 1)",
         "",
@@ -122,6 +129,11 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def _advice(report: dict[str, Any]) -> str:
+    advice = report["sampling"]["TEDi, s = 1"]["advice"]
+    return ", ".join(f"{k} {v}" for k, v in advice.items()) or "none"
+
+
 def _fmt(value: Any, spec: str) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
@@ -141,14 +153,16 @@ def _table(rows: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def _verdicts(rows: dict[str, dict[str, Any]]) -> list[str]:
-    tedi, outpaint = rows.get("TEDi, s = 1"), rows.get("outpainting, fixed window, T = 1")
+    outpaint = rows.get("outpainting, fixed window, raw")
     out = []
-    if tedi and outpaint:
-        better = tedi["pj"] < outpaint["pj"]
-        out.append(
-            f"- Peak jerk at the seams: TEDi {tedi['pj']:.0f} against outpainting "
-            f"{outpaint['pj']:.0f}: TEDi {'beats' if better else 'does NOT beat'} the baseline."
-        )
+    for name in ("TEDi, s = 1", "TEDi, s = 1, raw"):
+        tedi = rows.get(name)
+        if tedi and outpaint:
+            better = tedi["pj"] < outpaint["pj"]
+            out.append(
+                f"- Peak jerk at the seams: {name} {tedi['pj']:.0f} against outpainting "
+                f"{outpaint['pj']:.0f}: {'beats' if better else 'does NOT beat'} the baseline."
+            )
     for name, row in rows.items():
         if name.startswith("real"):
             continue

@@ -51,17 +51,19 @@ GUIDE_AT = 150
 @dataclass(frozen=True)
 class Method:
     name: str  # the table's label
+    slug: str  # file names
     role: str  # "tedi", "ablation" or "outpaint": which checkpoint it runs
     frames_per_step: int = 1
     temperature: float | None = None  # None: the checkpoint's advice (metadata["sampling"])
+    smoothing: int | None = None  # None: the checkpoint's advice
 
 
 METHODS = (
-    Method("TEDi, s = 1", "tedi"),
-    Method("TEDi, s = 2", "tedi", frames_per_step=2),
-    Method("TEDi, s = 1, T = 1", "tedi", temperature=1.0),
-    Method("ablation: staircase only, T = 1", "ablation", temperature=1.0),
-    Method("outpainting, fixed window, T = 1", "outpaint"),
+    Method("TEDi, s = 1", "tedi-s1", "tedi"),
+    Method("TEDi, s = 2", "tedi-s2", "tedi", frames_per_step=2),
+    Method("TEDi, s = 1, raw", "tedi-s1-raw", "tedi", temperature=1.0, smoothing=0),
+    Method("ablation: staircase only, raw", "ablation-raw", "ablation", temperature=1.0),
+    Method("outpainting, fixed window, raw", "outpainting-raw", "outpaint"),
 )
 
 
@@ -119,6 +121,16 @@ def run_report(
         "seam_frames": len(seams),
         "reference": _reference_summary(ref, len(train), len(held_out)),
         "rows": rows,
+        "sampling": {
+            m.name: {
+                "temperature": m.temperature,
+                "smoothing": m.smoothing,
+                "frames_per_step": m.frames_per_step,
+                "advice": models[m.role].metadata.get("sampling", {}),
+            }
+            for m in METHODS
+        },
+        "filmstrips": [f"figures/eval-filmstrip-{m.slug}.png" for m in METHODS],
         "control": _control(tedi, data, primer),
         "wall_seconds": round(time.monotonic() - started),
         "threads": torch.get_num_threads(),
@@ -160,7 +172,9 @@ def _rolling(
     method: Method, model: TediModel, primer: Primer, frames: int, seeds: int, update: Any
 ) -> torch.Tensor:
     """(seeds, frames, C) raw features of `seeds` rolling streams stepped as one batch."""
-    sampler = RollingSampler(model, method.frames_per_step, temperature=method.temperature)
+    sampler = RollingSampler(
+        model, method.frames_per_step, temperature=method.temperature, smoothing=method.smoothing
+    )
     streams = [sampler.start(seed, primer.features) for seed in range(seeds)]
     out: list[torch.Tensor] = []
     emitted = 0
@@ -184,12 +198,9 @@ def _filmstrip(run: Run, figures: Path) -> None:
     motion = run.motions[0]
     every = round(3 * motion.fps)
     panels = min(100, motion.num_frames // every)
-    slug = run.method.name.split(",")[0].split(":")[0].replace(" ", "-")
-    suffix = f"-s{run.method.frames_per_step}" if run.method.role == "tedi" else ""
-    suffix += "-t1" if run.method.temperature == 1.0 and run.method.role == "tedi" else ""
     filmstrip(
         motion.slice(0, panels * every),
-        figures / f"eval-filmstrip-{slug}{suffix}.png",
+        figures / f"eval-filmstrip-{run.method.slug}.png",
         panels=panels,
         rows=max(1, panels // 20),
         title=f"{run.method.name}: a pose every 3 s, seed 0",

@@ -212,3 +212,60 @@ def test_temperature_scales_the_posterior_noise_of_the_hot_levels_only() -> None
     assert float((out[2.0][:, hot] - out[1.0][:, hot]).abs().max()) > 1e-3
     with pytest.raises(ValueError, match="temperature"):
         RollingSampler(model, temperature=0.0)
+
+
+@pytest.mark.parametrize("s", [1, 2])
+def test_smoothing_averages_each_popped_frame_with_its_history_and_lookahead(s: int) -> None:
+    """x0 is the same buffer every step, so each popped frame's neighbours are known: the raw
+    frames popped by earlier steps (at most w), then this step's predictions from the frame's
+    own position up to w positions further."""
+    target = torch.randn(C, K, generator=torch.Generator().manual_seed(3))
+    model = make_model(ConstantDenoiser(target))
+    w = 2
+    sampler = RollingSampler(model, s, smoothing=w)
+    stream = sampler.start(0)
+    steps = 6
+    frames = torch.cat(run(sampler, stream, sampler.warmup_steps(stream) + steps))
+    kernel = torch.exp(-0.5 * (torch.arange(-w, w + 1) / (w / 2)) ** 2)
+    expected = []
+    for step in range(steps):
+        recent = target[:, :s].T.repeat(step, 1)[-w:]  # raw pops of the earlier steps
+        seq = torch.cat([recent, target[:, : s + w].T])
+        for j in range(s):
+            centre = recent.shape[0] + j
+            lo = max(0, centre - w)
+            weights = kernel[lo - centre + w :]
+            values = seq[lo : centre + w + 1]
+            expected.append((values * weights[:, None]).sum(0) / weights.sum())
+    torch.testing.assert_close(frames, torch.stack(expected))
+    assert not torch.allclose(frames, target[:, :s].T.repeat(steps, 1))
+
+
+def test_smoothing_is_off_by_default_and_read_from_the_checkpoint() -> None:
+    target = torch.randn(C, K, generator=torch.Generator().manual_seed(3))
+    model = make_model(ConstantDenoiser(target))
+    assert RollingSampler(model, 1).smoothing == 0
+    advised = dataclasses.replace(model, metadata={"sampling": {"smoothing": 3}})
+    assert RollingSampler(advised, 1).smoothing == 3
+    with pytest.raises(ValueError, match="smoothing must lie"):
+        RollingSampler(model, 1, smoothing=K)
+
+
+def test_a_smoothed_stream_rebuilt_from_its_state_continues_identically() -> None:
+    model = make_model()
+    sampler = RollingSampler(model, 1, smoothing=3)
+    stream = sampler.start(5)
+    run(sampler, stream, 20)
+    gen = torch.Generator().manual_seed(0)
+    gen.set_state(stream.generator.get_state())
+    assert stream.recent is not None and stream.recent.shape == (C, 3)
+    copy = dataclasses.replace(
+        stream,
+        buffer=stream.buffer.clone(),
+        generator=gen,
+        recent=stream.recent.clone(),
+        pending=dict(stream.pending),
+    )
+    torch.testing.assert_close(
+        torch.cat(run(sampler, stream, 10)), torch.cat(run(sampler, copy, 10)), rtol=0, atol=0
+    )

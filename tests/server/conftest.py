@@ -27,8 +27,9 @@ from tests.synthetic import synthetic_clip
 K = 16
 
 
-def tiny_model(window: int = K, skeleton: Skeleton | None = None) -> TediModel:
-    """An untrained model of the synthetic skeleton (or `skeleton`); contacts centred on 0.5."""
+def tiny_model(window: int = K, skeleton: Skeleton | None = None, smoothing: int = 0) -> TediModel:
+    """An untrained model of the synthetic skeleton (or `skeleton`); contacts centred on 0.5;
+    `smoothing` is the sampling advice its metadata carries (RollingSampler)."""
     skel = skeleton or synthetic_clip(4, 30.0, 0).skeleton
     layout = FeatureLayout(skel.num_joints)
     unet = UnetConfig(
@@ -47,7 +48,10 @@ def tiny_model(window: int = K, skeleton: Skeleton | None = None) -> TediModel:
     mean[layout.root_height] = 90.0
     mean[layout.contacts] = 0.5
     norm = Normalizer(mean, torch.ones(layout.channels))
-    return TediModel(config, network, skel, layout, norm, 7, {"data_fingerprint": "tiny"})
+    metadata: dict[str, Any] = {"data_fingerprint": "tiny"}
+    if smoothing:
+        metadata["sampling"] = {"smoothing": smoothing}
+    return TediModel(config, network, skel, layout, norm, 7, metadata)
 
 
 @dataclass

@@ -196,10 +196,11 @@ def test_snapshot_and_restore_continue_the_same_frames_bit_for_bit(live: LiveSer
     assert restored == original
 
 
-def test_snapshot_and_restore_continue_the_foot_lock_bit_for_bit() -> None:
-    """With legs to lock, the lock's state travels in the snapshot and the copy's frames are
-    the original's; the frames carry the corrected legs (they differ from the raw decode)."""
-    model = tiny_model(skeleton=legged_skeleton())
+def test_snapshot_and_restore_continue_the_foot_lock_and_smoothing_bit_for_bit() -> None:
+    """With legs to lock and output smoothing on, the lock's state and the smoothing history
+    travel in the snapshot and the copy's frames are the original's; the frames carry the
+    corrected legs (they differ from the raw decode)."""
+    model = tiny_model(skeleton=legged_skeleton(), smoothing=3)
     for live in make_server(model):
         s = live.create(seed=8)
         with connect(live.stream_url(s, pace="fast")) as ws:
@@ -211,13 +212,14 @@ def test_snapshot_and_restore_continue_the_foot_lock_bit_for_bit() -> None:
             hello(ws)
             original = frames(ws, 60)
     assert data["foot_lock"] is not None
-    for other in make_server(tiny_model(skeleton=legged_skeleton())):
+    assert data["stream"]["recent"] is not None
+    for other in make_server(tiny_model(skeleton=legged_skeleton(), smoothing=3)):
         copy = other.create(snapshot=data)
         with connect(other.stream_url(copy, pace="fast")) as ws:
             hello(ws)
             restored = frames(ws, 60)
     assert restored == original
-    for other in make_server(tiny_model(skeleton=legged_skeleton()), foot_lock=False):
+    for other in make_server(tiny_model(skeleton=legged_skeleton(), smoothing=3), foot_lock=False):
         copy = other.create(snapshot=data)
         with connect(other.stream_url(copy, pace="fast")) as ws:
             hello(ws)
