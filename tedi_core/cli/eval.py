@@ -45,6 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated frame numbers (seams, guide starts) for PJ and AUJ",
     )
     metrics.add_argument(
+        "--guide",
+        action="append",
+        default=[],
+        metavar="CLIP.bvh@FRAME",
+        help="a guide clip the generated motion was asked to perform from FRAME: adds its "
+        "joint error and the peak jerk into it (repeatable)",
+    )
+    metrics.add_argument(
         "--window-seconds", type=float, default=4.0, help="feature window (default 4 s)"
     )
     metrics.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -87,6 +95,12 @@ def _metrics(args: argparse.Namespace) -> int:
     ref = scores.Reference.build(reference, args.window_seconds)
     transitions = [int(t) for t in args.transitions.split(",") if t.strip()]
     row = scores.score(generated, ref, transitions)
+    for spec in args.guide:
+        clip, at = _guide(spec, fps)
+        errors = [scores.guide_error(m, clip, at) for m in generated]
+        name = Path(spec.rsplit("@", 1)[0]).stem
+        for key in ("joint_error", "pj_into_guide"):
+            row[f"guide_{name}_{key}"] = sum(e[key] for e in errors) / len(errors)
     if args.json:
         print(json.dumps({"metrics": row, "reference": _reference(ref)}, indent=2))
     else:
@@ -115,6 +129,13 @@ def _read_motions(path: Path, what: str) -> list[Motion]:
     for f in tqdm(files, desc=f"reading {what}", unit="file", file=sys.stderr, leave=False):
         out.append(Motion.from_bvh(read_bvh(f)))
     return out
+
+
+def _guide(spec: str, fps: float) -> tuple[Motion, int]:
+    path, sep, frame = spec.rpartition("@")
+    if not sep or not frame.strip().isdigit():
+        raise ValueError(f"--guide must be CLIP.bvh@FRAME, got {spec!r}")
+    return Motion.from_bvh(read_bvh(path)).resample(fps), int(frame)
 
 
 def _reference(ref: scores.Reference) -> dict[str, float]:

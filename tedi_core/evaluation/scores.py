@@ -238,11 +238,14 @@ def collapse_ratios(motions: Sequence[Motion], ref: Reference) -> tuple[Tensor, 
 def guide_error(motion: Motion, target: Motion, at: int) -> dict[str, float]:
     """Root-relative joint error (sizes) over a guide's frames, and the peak jerk into it.
 
-    `target` is the guide clip, scheduled to cover motion frames at .. at + len - 1.
+    `target` is the guide clip, scheduled to cover motion frames at .. at + len - 1 (compared
+    where the motion has them).
     """
-    n = target.num_frames
+    n = min(target.num_frames, motion.num_frames - at)
+    if n <= 0 or at < 1:
+        raise ValueError(f"a guide at frame {at} lies outside the {motion.num_frames} frames")
     got = _relative(motion.slice(at, at + n))
-    want = _relative(target)
+    want = _relative(target.slice(0, n))
     j = jerk(motion).double()
     return {
         "joint_error": float((got - want).norm(dim=-1).mean()),

@@ -206,6 +206,8 @@ def test_metrics_cli_scores_bvh_files_against_a_reference_folder(
             "1",
             "--transitions",
             "100,200",
+            "--guide",
+            f"{generated}@100",
             "--json",
         ]
     )
@@ -213,6 +215,9 @@ def test_metrics_cli_scores_bvh_files_against_a_reference_folder(
     assert code == 0
     assert out["metrics"]["speed_ratio_min"] < 1e-6  # the frozen pose reads as frozen
     assert out["metrics"]["pj"] >= 0 and out["reference"]["joint_speed"] > 0
+    # the frozen clip is its own guide: every pose matches, and nothing jerks into it
+    assert out["metrics"]["guide_gen_joint_error"] < 1e-6
+    assert out["metrics"]["guide_gen_pj_into_guide"] < 1e-6
 
 
 def test_metrics_cli_refuses_an_empty_folder_with_a_clear_error(
