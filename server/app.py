@@ -2,7 +2,9 @@
 
 `create_app()` builds one server: a model, one engine thread, the clip library, metrics and
 the routes. Requests that change a stream run their work under the engine's lock in a worker
-thread (`run_locked`), so the event loop never waits on the model.
+thread (`run_locked`), so the event loop never waits on the model. Behind a load balancer
+(TEDI_REPLICA) session ids carry the replica's tag and a replica drains into another
+(drain.py, docs/deploy.md).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import hmac
 import logging
 import secrets
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -28,10 +30,10 @@ from tedi_core.footlock import FootLockConfig
 from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
 from tedi_core.primer import Primer
 from tedi_core.sampler import Stream
-from tedi_server import errors, snapshot
+from tedi_server import drain, errors, snapshot
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
-from tedi_server.errors import ApiError
+from tedi_server.errors import ApiError, error_response
 from tedi_server.inputs import motion_features
 from tedi_server.limits import BodyLimit
 from tedi_server.metrics import Metrics
@@ -52,7 +54,7 @@ from tedi_server.schemas import (
 )
 from tedi_server.session import GuideRecord, Session, history_frames, new_session_id
 from tedi_server.settings import Settings
-from tedi_server.stream import serve_stream
+from tedi_server.stream import CLOSE_MOVED, serve_stream
 
 log = logging.getLogger("tedi_server")
 T = TypeVar("T")
@@ -66,6 +68,9 @@ class ServerState:
     engine: Engine
     clips: ClipLibrary
     metrics: Metrics
+    draining: bool = False  # set by POST /admin/drain: no new sessions (drain.py)
+    moving: set[str] = field(default_factory=set)  # ids being handed to another replica
+    moved: set[str] = field(default_factory=set)  # ids handed over (their watchers get 1012)
 
     def token_ok(self, session: Session, token: str) -> bool:
         return hmac.compare_digest(session.token.encode(), token.encode())
@@ -74,8 +79,63 @@ class ServerState:
         """Run `fn` under the engine lock in a worker thread (it waits for the current tick)."""
         return await asyncio.to_thread(self.engine.locked, fn)
 
+    async def run_on(self, session: Session, fn: Callable[[], T]) -> T:
+        """`run_locked` for a change to `session`, refused if it left the engine meanwhile
+        (deleted, expired, or frozen for a move: a change then would miss its snapshot)."""
+
+        def guarded() -> T:
+            if self.engine.sessions.get(session.id) is not session:
+                raise self.gone(session.id)
+            return fn()
+
+        return await self.run_locked(guarded)
+
+    def gone(self, session_id: str) -> ApiError:
+        """The error for a session this replica does not serve now."""
+        if session_id in self.moving:
+            return ApiError(503, f"session {session_id} is moving to another replica; retry")
+        return ApiError(404, f"unknown session {session_id}")
+
     def history(self, fps: float) -> int:
         return history_frames(self.settings.history_s, fps)
+
+    def new_id(self) -> str:
+        tag = self.settings.replica
+        return new_session_id() if tag is None else f"{tag}-{new_session_id()}"
+
+    def check_capacity(self) -> None:
+        limit = self.settings.max_sessions
+        if len(self.engine.sessions) >= limit:
+            raise ApiError(429, f"the server is at capacity ({limit} sessions)")
+
+    def restore(self, data: dict[str, Any], session_id: str) -> Session:
+        """A session continuing a snapshot (snapshot.py); 422 when it does not fit."""
+        s = data.get("frames_per_step")
+        if s not in self.engine.samplers:
+            raise ApiError(422, f"snapshot frames_per_step {s!r} is not one of this model's")
+        fps = self.model.config.fps
+        try:
+            session = snapshot.restore(
+                data, self.model, self.engine.samplers[s], session_id, self.history(fps)
+            )
+            session.foot_lock = self.engine.new_foot_lock(data.get("foot_lock"))
+        except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
+            raise ApiError(422, f"snapshot refused: {err}") from err
+        return session
+
+    def add(self, session: Session) -> SessionCreated:
+        self.engine.add(session)
+        self.metrics.sessions.set(len(self.engine.sessions))
+        self.metrics.sessions_created.inc()
+        return SessionCreated(
+            id=session.id,
+            token=session.token,
+            seed=session.seed,
+            fps=session.fps,
+            frames_per_step=session.s,
+            next_seq=session.next_seq,
+            stream=f"/sessions/{session.id}/stream",
+        )
 
 
 def create_app(settings: Settings | None = None, model: TediModel | None = None) -> FastAPI:
@@ -119,6 +179,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
     _routes(app, state)
+    drain.routes(app, state)
     viewer = Path(str(resources.files("tedi_viewer")))
     app.mount("/viewer", StaticFiles(directory=viewer, html=True), name="viewer")
     return app
@@ -135,7 +196,7 @@ def session_of(
     state: ServerState = request.app.state.tedi
     session = state.engine.sessions.get(session_id)
     if session is None:
-        raise ApiError(404, f"unknown session {session_id}")
+        raise state.gone(session_id)
     given = token
     if authorization is not None:
         scheme, _, value = authorization.partition(" ")
@@ -180,24 +241,16 @@ def _routes(app: FastAPI, state: ServerState) -> None:
     )
     async def create_session(body: CreateSession) -> SessionCreated:
         """Create a session: a new stream (cold start or from a primer), or a snapshot's."""
-        if len(engine.sessions) >= settings.max_sessions:
-            raise ApiError(429, f"the server is at capacity ({settings.max_sessions} sessions)")
+        if state.draining:
+            raise ApiError(503, "this replica is draining: create the session on another one")
+        state.check_capacity()
         if body.fps is not None and abs(body.fps - fps) > 1e-6:
             raise ApiError(422, f"this model streams at {fps:g} fps; omit fps or send {fps:g}")
-        session_id = new_session_id()
+        session_id = state.new_id()
         if body.snapshot is not None:
             if body.primer is not None or body.seed is not None:
                 raise ApiError(422, "a session from a snapshot takes neither seed nor primer")
-            s = body.snapshot.get("frames_per_step")
-            if s not in engine.samplers:
-                raise ApiError(422, f"snapshot frames_per_step {s!r} is not one of this model's")
-            try:
-                session = snapshot.restore(
-                    body.snapshot, model, engine.samplers[s], session_id, state.history(fps)
-                )
-                session.foot_lock = engine.new_foot_lock(body.snapshot.get("foot_lock"))
-            except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
-                raise ApiError(422, f"snapshot refused: {err}") from err
+            session = state.restore(body.snapshot, session_id)
         else:
             if body.frames_per_step not in engine.samplers:
                 raise ApiError(
@@ -223,18 +276,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 primer_name=name,
                 foot_lock=engine.new_foot_lock(),
             )
-        engine.add(session)
-        state.metrics.sessions.set(len(engine.sessions))
-        state.metrics.sessions_created.inc()
-        return SessionCreated(
-            id=session.id,
-            token=session.token,
-            seed=session.seed,
-            fps=session.fps,
-            frames_per_step=session.s,
-            next_seq=session.next_seq,
-            stream=f"/sessions/{session.id}/stream",
-        )
+        return state.add(session)
 
     @app.get("/sessions/{session_id}", response_model=SessionStatus, tags=["sessions"])
     async def session_status(session: SessionDep) -> SessionStatus:
@@ -246,9 +288,10 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         return Response(status_code=204)
 
     @app.get("/sessions/{session_id}/snapshot", tags=["sessions"])
-    async def session_snapshot(session: SessionDep) -> dict[str, Any]:
-        """The session's complete state; POST /sessions {"snapshot": ...} continues it."""
-        return await state.run_locked(lambda: snapshot.take(session, model))
+    async def session_snapshot(session: SessionDep, history: bool = False) -> dict[str, Any]:
+        """The session's complete state; POST /sessions {"snapshot": ...} continues it.
+        `history=true` adds its recent frames, so that clients of the copy can resume."""
+        return await state.run_on(session, lambda: snapshot.take(session, model, history))
 
     # -- primer, guides, trajectory -----------------------------------------------------------
     @app.put("/sessions/{session_id}/primer", response_model=PrimerSet, tags=["control"])
@@ -277,7 +320,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                 guides_cancelled=dropped,
             )
 
-        return await state.run_locked(swap)
+        return await state.run_on(session, swap)
 
     @app.post(
         "/sessions/{session_id}/guides",
@@ -315,7 +358,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             session.guides[record.id] = record
             return record
 
-        return _guide_out(await state.run_locked(schedule), session)
+        return _guide_out(await state.run_on(session, schedule), session)
 
     @app.get("/sessions/{session_id}/guides", response_model=list[GuideOut], tags=["control"])
     async def list_guides(session: SessionDep) -> list[GuideOut]:
@@ -342,7 +385,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             record.cancelled = True
             return record
 
-        return _guide_out(await state.run_locked(cancel), session)
+        return _guide_out(await state.run_on(session, cancel), session)
 
     @app.post(
         "/sessions/{session_id}/trajectory",
@@ -371,7 +414,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             session.trajectory = (body.start, body.start + len(body.xz))
             return TrajectoryOut(start=body.start, last=body.start + len(body.xz) - 1)
 
-        return await state.run_locked(apply)
+        return await state.run_on(session, apply)
 
     # -- streaming ----------------------------------------------------------------------------
     @app.websocket("/sessions/{session_id}/stream")
@@ -384,6 +427,14 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         pace: str = "realtime",
         resume: str | None = None,
     ) -> None:
+        if session_id not in engine.sessions:
+            if session_id in state.moving:
+                await ws.accept()
+                await ws.close(CLOSE_MOVED, "the session is moving to another replica: reconnect")
+                return
+            if settings.replica is not None:  # so that the load balancer tries the next one
+                await ws.send_denial_response(error_response(404, f"unknown session {session_id}"))
+                return
         header = ws.headers.get("authorization")
         if token is None and header is not None and header.lower().startswith("bearer "):
             token = header[7:]
@@ -416,10 +467,10 @@ def _routes(app: FastAPI, state: ServerState) -> None:
     @app.get("/healthz", response_model=Health, tags=["server"])
     async def healthz(response: Response) -> Health:
         ok = engine.alive()
-        if not ok:
+        if not ok or state.draining:
             response.status_code = 503
         return Health(
-            status="ok" if ok else "degraded",
+            status="draining" if state.draining else "ok" if ok else "degraded",
             sessions=len(engine.sessions),
             model_step=model.step,
             device=str(engine.device),

@@ -25,7 +25,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--host", help="address to listen on (TEDI_HOST, default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port to listen on (TEDI_PORT, default 8000)")
     parser.add_argument("--model", help="checkpoint file (TEDI_MODEL, default: bundled model)")
-    parser.add_argument("--device", help="torch device, e.g. cuda (TEDI_DEVICE, default cpu)")
+    parser.add_argument(
+        "--device",
+        help="torch device: auto, cpu, cuda, cuda:1 (TEDI_DEVICE, default auto: cuda if "
+        "available, else cpu)",
+    )
     parser.add_argument("--threads", type=int, help="torch CPU threads (TEDI_THREADS)")
     parser.add_argument("--clips-dir", help="extra folder of BVH clips (TEDI_CLIPS_DIR)")
     parser.add_argument("--log-level", default="info", help="uvicorn log level (default info)")

@@ -131,7 +131,33 @@ class ClipOut(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok", "degraded"]
+    status: Literal["ok", "degraded", "draining"]
     sessions: int
     model_step: int
     device: str
+
+
+# -- admin (drain.py) -----------------------------------------------------------------------
+class DrainRequest(Strict):
+    to: str = Field(
+        pattern=r"^https?://[^/\s]+$",
+        description="base URL of the replica that takes this one's sessions, as this replica "
+        "reaches it (http://replica-b:8000)",
+    )
+
+
+class MoveFailure(BaseModel):
+    id: str
+    error: str
+
+
+class DrainReport(BaseModel):
+    to: str
+    moved: list[str] = Field(description="ids now served by the other replica")
+    failed: list[MoveFailure] = Field(description="sessions left here, with the reason")
+
+
+class AdoptSession(Strict):
+    id: str = Field(pattern=r"^[a-z0-9-]{1,64}$", description="the session's id, kept")
+    token: str = Field(min_length=16, max_length=128, description="the session's token, kept")
+    snapshot: dict[str, Any] = Field(description="GET /sessions/{id}/snapshot?history=true")

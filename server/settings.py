@@ -5,7 +5,7 @@ The README's table of settings is this class: keep the two in step.
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -15,7 +15,12 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="address tedi-serve listens on")
     port: int = Field(8000, ge=0, le=65535, description="port tedi-serve listens on (0: any free)")
     model: str | None = Field(None, description="checkpoint file; unset: the bundled default")
-    device: str = Field("cpu", description="torch device of the engine: cpu, cuda, cuda:1, ...")
+    device: str = Field(
+        "auto",
+        validate_default=True,
+        description="torch device of the engine: auto (cuda if available, else cpu), cpu, "
+        "cuda, cuda:1, ...",
+    )
     threads: int = Field(
         1, ge=0, description="torch CPU threads for the engine (0: torch's own choice)"
     )
@@ -24,6 +29,17 @@ class Settings(BaseSettings):
     )
     api_key: str | None = Field(
         None, description="if set, POST /sessions needs it in the X-API-Key header"
+    )
+    replica: str | None = Field(
+        None,
+        pattern=r"^[a-z0-9]{1,16}$",
+        description="this replica's tag behind a load balancer: session ids start with "
+        "'<tag>-' and unknown sessions' WebSocket handshakes get HTTP 404 (docs/deploy.md)",
+    )
+    admin_key: str | None = Field(
+        None,
+        description="if set, enables the admin routes (drain, adopt) with it in the "
+        "X-Admin-Key header",
     )
     max_sessions: int = Field(64, ge=1, description="live sessions at most (429 beyond)")
     max_batch: int = Field(64, ge=1, description="streams in one forward pass at most")
@@ -60,3 +76,13 @@ class Settings(BaseSettings):
     foot_lock: bool = Field(
         True, description="keep planted feet in place (contact-driven leg IK, tedi_core.footlock)"
     )
+
+    @field_validator("device")
+    @classmethod
+    def _resolve_device(cls, value: str) -> str:
+        """`auto` becomes cuda where torch sees a GPU, else cpu; any other value is kept."""
+        if value != "auto":
+            return value
+        import torch  # here, not at import: settings stay cheap to build for --help
+
+        return "cuda" if torch.cuda.is_available() else "cpu"

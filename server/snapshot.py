@@ -5,7 +5,9 @@ pins), its schedule (guides, trajectory path, origin), its foot lock's state (No
 has none; the restoring server builds the lock, app.py) and the session's counters, so a session
 made from it emits the frames the original would have emitted next, bit for bit, on any server
 running the same model (checked by the model's step and data fingerprint). Frames already
-emitted are not part of it: a client resumes from `next_seq`.
+emitted are not part of it (a client resumes from `next_seq`) unless it is taken with
+`history=True`: then it also holds the session's recent frames, so that a client of a session
+moved to another server resumes from the last seq it saw, as on the original (drain.py).
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.guidance import Controller
+from tedi_core.rotations import quat_to_matrix
 from tedi_core.sampler import RollingSampler, Stream
+from tedi_server.frames import Frame
 from tedi_server.session import GuideRecord, Session
 
 FORMAT = "tedi-stream-session/1"
@@ -46,8 +50,15 @@ def model_identity(model: TediModel) -> dict[str, Any]:
     return {"step": model.step, "fingerprint": model.metadata.get("data_fingerprint")}
 
 
-def take(session: Session, model: TediModel) -> dict[str, Any]:
-    """Call under the engine lock."""
+def take(session: Session, model: TediModel, history: bool = False) -> dict[str, Any]:
+    """Call under the engine lock. `history`: add the session's recent frames too."""
+    data = _take(session, model)
+    if history:
+        data["history"] = _history_to_json(list(session.ring))
+    return data
+
+
+def _take(session: Session, model: TediModel) -> dict[str, Any]:
     st = session.stream
     ctl = session.controller
     return {
@@ -192,7 +203,60 @@ def _restore(
     session.guide_ids = iter(range(max(session.guides, default=0) + 1, 2**62))
     traj = data["trajectory"]
     session.trajectory = None if traj is None else (int(traj[0]), int(traj[1]))
+    if data.get("history") is not None:
+        frames = _history_from_json(data["history"], model, session.next_seq, session.fps)
+        session.ring.extend(frames)  # the ring keeps this server's TEDI_HISTORY_S of them
     return session
+
+
+def _history_to_json(frames: list[Frame]) -> dict[str, Any]:
+    """Recent frames as stacked arrays: N of them, the last one at next_seq - 1."""
+    if not frames:
+        return {"first_seq": None}
+    return {
+        "first_seq": frames[0].seq,
+        "root": tensor_to_json(torch.from_numpy(np.stack([f.root for f in frames]))),
+        "rotations": tensor_to_json(torch.from_numpy(np.stack([f.rotations for f in frames]))),
+        "contacts": tensor_to_json(torch.from_numpy(np.stack([f.contacts for f in frames]))),
+        "world_root": tensor_to_json(torch.stack([f.world_root for f in frames])),
+    }
+
+
+def _history_from_json(data: Any, model: TediModel, next_seq: int, fps: float) -> list[Frame]:
+    """Frames first_seq .. next_seq - 1. Rotations come back bit for bit; the local matrices
+    behind `positions` are rebuilt from the float32 quaternions (within float32 rounding)."""
+    if data.get("first_seq") is None:
+        return []
+    first = int(data["first_seq"])
+    root = tensor_from_json(data["root"], ("float32",))  # (N, 3)
+    quats = tensor_from_json(data["rotations"], ("float32",))  # (N, J, 4)
+    contacts = tensor_from_json(data["contacts"], ("float32",))  # (N, 4)
+    world_root = tensor_from_json(data["world_root"], ("float64",))  # (N, 3)
+    n, j = next_seq - first, model.skeleton.num_joints
+    for name, t, shape in (
+        ("root", root, (n, 3)),
+        ("rotations", quats, (n, j, 4)),
+        ("contacts", contacts, (n, 4)),
+        ("world_root", world_root, (n, 3)),
+    ):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"snapshot history {name} is {tuple(t.shape)}, expected {shape}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"snapshot history {name} holds values that are not finite")
+    local = quat_to_matrix(quats.double())  # (N, J, 3, 3)
+    return [
+        Frame(
+            seq=first + i,
+            t=(first + i) / fps,
+            root=root[i].numpy(),
+            rotations=quats[i].numpy(),
+            contacts=contacts[i].numpy(),
+            skeleton=model.skeleton,
+            local=local[i],
+            world_root=world_root[i],
+        )
+        for i in range(n)
+    ]
 
 
 def _recent(data: Any, channels: int, sampler: RollingSampler) -> Tensor:
