@@ -1,4 +1,5 @@
 """tedi-serve: the streaming server on the bundled default model (or any checkpoint).
+tedi-drain: move a running replica's sessions to another replica (drain.py, docs/deploy.md).
 
 Every option falls back to its TEDI_* environment variable (server/settings.py, README).
 """
@@ -6,9 +7,12 @@ Every option falls back to its TEDI_* environment variable (server/settings.py, 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import os
 import sys
 
+import httpx
 import uvicorn
 
 from tedi_server.app import create_app
@@ -74,6 +78,48 @@ def main(argv: list[str] | None = None) -> int:
         access_log=args.access_log,
     )
     return 0
+
+
+def drain_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="tedi-drain",
+        description="Drain a replica: it stops taking sessions and moves every live one, with "
+        "its id, token and recent frames, to another replica; their clients reconnect with "
+        "resume through the load balancer and go on with no gap. Prints the report as JSON; "
+        "exits 1 if a session could not be moved (it then stays on the drained replica).",
+    )
+    parser.add_argument(
+        "--from",
+        dest="source",
+        default="http://127.0.0.1:8000",
+        help="the replica to drain (default http://127.0.0.1:8000: run it beside that replica)",
+    )
+    parser.add_argument(
+        "--to", required=True, help="the replica taking the sessions, as the drained one sees it"
+    )
+    parser.add_argument("--admin-key", help="the replicas' TEDI_ADMIN_KEY (default: that variable)")
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds in all (600)")
+    args = parser.parse_args(argv)
+    key = args.admin_key or os.environ.get("TEDI_ADMIN_KEY")
+    if not key:
+        print("tedi-drain: give --admin-key or set TEDI_ADMIN_KEY", file=sys.stderr)
+        return 2
+    try:
+        r = httpx.post(
+            f"{args.source.rstrip('/')}/admin/drain",
+            json={"to": args.to.rstrip("/")},
+            headers={"X-Admin-Key": key},
+            timeout=args.timeout,
+        )
+    except httpx.HTTPError as err:
+        print(f"tedi-drain: {args.source}: {err}", file=sys.stderr)
+        return 2
+    if r.status_code != 200:
+        print(f"tedi-drain: {args.source} answered {r.status_code}: {r.text}", file=sys.stderr)
+        return 2
+    report = r.json()
+    print(json.dumps(report, indent=2))
+    return 1 if report["failed"] else 0
 
 
 if __name__ == "__main__":
