@@ -8,6 +8,10 @@ Phases, in one run:
    POST /sessions to the first frame, and the server process's CPU;
 3. fast: N new sessions read `pace=fast` for a few seconds: the engine's frames/s through the
    whole server (decode, encode, WebSocket), against phase 1: overhead = 1 - fast / raw.
+Memory: the server's resident set (RSS) when it is up and idle, and its peak while the N
+realtime sessions stream; their difference over N is what a session costs (an upper bound:
+the first session also pays the engine's one-off buffers, so two runs at different N give the
+marginal cost). A session's history fills in TEDI_HISTORY_S (20 s): run at least that long.
 The clients run on the same machine and take CPU from the server: the figures are for this
 box as a whole, which is what a one-machine deployment sees.
 """
@@ -21,6 +25,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,6 +58,44 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident set size of a process in MiB (Linux /proc), None elsewhere."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    for line in status.splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return None
+
+
+class PeakRss:
+    """The peak RSS of a process, sampled every `every_s` in a thread while in the block."""
+
+    def __init__(self, pid: int, every_s: float = 0.25) -> None:
+        self.pid, self.every_s = pid, every_s
+        self.peak: float | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> PeakRss:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while True:
+            now = rss_mb(self.pid)
+            if now is not None:
+                self.peak = now if self.peak is None else max(self.peak, now)
+            if self._stop.wait(self.every_s):
+                return
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -130,7 +173,7 @@ def bench_server(
         server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=errlog)
         try:
             _wait_healthy(url, server, errlog)
-            raw, realtime, fast, cpu = _measure(
+            raw, realtime, fast, cpu, rss = _measure(
                 url,
                 server.pid,
                 sessions,
@@ -159,6 +202,10 @@ def bench_server(
     first = [(x.arrivals[0] - x.created) * 1e3 for x in realtime]
     lost = sum(_lost_and_duplicated(x.seqs)[0] for x in realtime + fast)
     dup = sum(_lost_and_duplicated(x.seqs)[1] for x in realtime + fast)
+    idle_rss, peak_rss = rss
+    per_session = (
+        None if idle_rss is None or peak_rss is None else round((peak_rss - idle_rss) / sessions, 2)
+    )
     fast_total = sum(
         (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
         for x in fast
@@ -182,6 +229,9 @@ def bench_server(
         "engine_fps_fast": round(fast_total, 1),
         "sampler_fps_raw": round(raw, 1),
         "overhead_ratio": round(1 - fast_total / raw, 3),
+        "rss_mb_idle": None if idle_rss is None else round(idle_rss, 1),
+        "rss_mb": None if peak_rss is None else round(peak_rss, 1),
+        "rss_mb_per_session": per_session,
     }
     report["targets"] = {
         "fps_per_session_min >= 29": min(fps) >= 29.0,
@@ -203,8 +253,11 @@ def _measure(
     threads: int,
     log: Any,
     s: int,
-) -> tuple[float, list[ClientLog], list[ClientLog], float | None]:
-    log(f"server up on {url} (pid {pid}); raw sampler, {sessions} streams")
+) -> tuple[
+    float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
+]:
+    idle_rss = rss_mb(pid)
+    log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB); raw sampler, {sessions} streams")
     import torch  # the raw phase runs here, with the server's thread count
 
     torch.set_num_threads(threads)
@@ -212,12 +265,13 @@ def _measure(
     raw = bench_sampler(model, [sessions], [s], steps=30)[0].frames_per_s_total
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
-    realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s))
+    with PeakRss(pid) as peak:
+        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s))
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
     fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
-    return raw, realtime, fast, cpu
+    return raw, realtime, fast, cpu, (idle_rss, peak.peak)
 
 
 def _wait_healthy(url: str, server: subprocess.Popen[bytes], errlog: IO[bytes]) -> None:

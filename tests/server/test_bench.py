@@ -1,0 +1,44 @@
+"""tedi-bench server: one short run on a tiny model, and its memory probes."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from tedi_core.checkpoint import model_payload, save_checkpoint
+from tedi_server.bench import PeakRss, bench_server, rss_mb
+from tests.server.conftest import tiny_model
+
+
+def test_rss_is_read_from_proc_and_its_peak_is_sampled() -> None:
+    if not Path("/proc/self/status").exists():
+        pytest.skip("RSS is read from Linux /proc")
+    now = rss_mb(os.getpid())
+    assert now is not None and now > 1
+    with PeakRss(os.getpid(), every_s=0.01) as peak:
+        block = bytearray(64 * 1024 * 1024)  # touched: resident
+        block[::4096] = b"x" * len(block[::4096])
+        deadline = time.monotonic() + 5
+        while (peak.peak is None or peak.peak < now + 48) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert peak.peak is not None and peak.peak >= now + 48
+    assert rss_mb(2**22 + 12345) is None  # no such process
+
+
+def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) -> None:
+    model = tiny_model()
+    path = tmp_path / "tiny.pt"
+    weights = model.network.state_dict()
+    save_checkpoint(
+        path,
+        model_payload(model.config, model.skeleton, model.normalizer, weights, 7, model.metadata),
+    )
+    report = bench_server(2, 1.0, str(path), threads=1, fast_seconds=1.0, log=lambda _: None)
+    assert report["lost"] == 0 and report["duplicated"] == 0
+    if Path("/proc/self/status").exists():
+        assert report["rss_mb"] >= report["rss_mb_idle"] > 10
+        per = (report["rss_mb"] - report["rss_mb_idle"]) / 2
+        assert report["rss_mb_per_session"] == pytest.approx(per, abs=0.06)
