@@ -26,3 +26,23 @@ def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setenv("TEDI_PORT", "-1")
     with pytest.raises(ValueError, match="port"):
         Settings()
+
+
+def test_device_auto_picks_cuda_where_torch_sees_it_else_cpu(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import torch
+
+    monkeypatch.delenv("TEDI_DEVICE", raising=False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert Settings().device == "cpu"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert Settings().device == "cuda" and Settings(device="auto").device == "cuda"
+    assert Settings(device="cpu").device == "cpu"  # an explicit device is kept
+
+
+def test_a_replica_tag_is_short_lowercase_and_alphanumeric() -> None:
+    assert Settings(replica="a1").replica == "a1"
+    for bad in ("A", "a-b", "", "x" * 17):
+        with pytest.raises(ValueError, match="replica"):
+            Settings(replica=bad)
