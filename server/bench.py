@@ -38,6 +38,7 @@ from websockets.asyncio.client import connect
 from tedi_core.bench.sampler import bench_sampler
 from tedi_core.checkpoint import load_model
 from tedi_server.frames import decode_message
+from tedi_server.settings import Settings
 
 TARGETS = {  # at 8 sessions on the 2-core CPU (issue 5)
     "gap_ms_p99": 50.0,
@@ -215,6 +216,7 @@ def bench_server(
         "sessions": sessions,
         "seconds": seconds,
         "threads": threads,
+        "device": Settings().device,
         "frames_per_step": frames_per_step,
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
@@ -257,11 +259,12 @@ def _measure(
     float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
 ]:
     idle_rss = rss_mb(pid)
+    device = Settings().device  # TEDI_DEVICE, as the server resolved it from the same variable
     log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB); raw sampler, {sessions} streams")
     import torch  # the raw phase runs here, with the server's thread count
 
     torch.set_num_threads(threads)
-    model = load_model(checkpoint)
+    model = load_model(checkpoint, device=device)
     raw = bench_sampler(model, [sessions], [s], steps=30)[0].frames_per_s_total
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()

@@ -37,8 +37,9 @@ def bench_sampler(
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []
+    device = next(model.network.parameters()).device  # where load_model put it
     for s in frames_per_step or model.config.frames_per_step:
-        sampler = RollingSampler(model, s)
+        sampler = RollingSampler(model, s, device=device)
         for b in streams:
             batch = [sampler.start(seed) for seed in range(b)]
             for _ in range(sampler.warmup_steps(batch[0]) + 2):
