@@ -137,6 +137,7 @@ async def _move(state: ServerState, http: httpx.AsyncClient, session_id: str) ->
     state.moving.discard(session_id)
     state.moved.add(session_id)
     state.metrics.sessions.set(len(state.engine.sessions))
+    state.metrics.sessions_moved.inc()
     session.closed = True  # its watchers get the frames made here, then 1012 (stream.py)
     session.notify()
     return True

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    ProcessCollector,
+    generate_latest,
+)
 
 STEP_BUCKETS = (0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.2, 0.5, 1.0)
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
@@ -14,6 +21,7 @@ class Metrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
         r = self.registry
+        ProcessCollector(registry=r)  # process_resident_memory_bytes, CPU seconds (Linux)
         self.sessions = Gauge("tedi_sessions", "Live sessions", registry=r)
         self.clients = Gauge("tedi_clients", "Connected WebSocket clients", registry=r)
         self.frames = Counter("tedi_frames_generated", "Frames generated, all sessions", registry=r)
@@ -39,6 +47,9 @@ class Metrics:
         )
         self.slow_clients = Counter(
             "tedi_slow_clients_closed", "Clients closed for falling too far behind", registry=r
+        )
+        self.sessions_moved = Counter(
+            "tedi_sessions_moved", "Sessions handed to another replica (drain.py)", registry=r
         )
         self.engine_errors = Counter(
             "tedi_engine_errors", "Engine ticks that raised (see the server log)", registry=r

@@ -104,6 +104,8 @@ def test_drain_moves_sessions_keeping_id_token_and_history(
     with connect(b.stream_url(s, pace="fast", resume=9)) as ws:
         again = frames(ws, 10)
     assert again == seen[10:20]
+    assert "tedi_sessions_moved_total 1.0" in a.http.get("/metrics").text
+    assert "process_resident_memory_bytes" in a.http.get("/metrics").text
     # A drained replica takes no new sessions and says so on /healthz.
     assert a.http.post("/sessions", json={}).status_code == 503
     health = a.http.get("/healthz")
