@@ -2,7 +2,12 @@
 
 Both are inpainting: clean values are pinned at absolute stream frames, and the sampler writes
 them over the x0 prediction at buffer positions >= margin, leaving the first `margin` positions
-to the model so it can smooth the transition into and out of the pinned frames.
+to the model so it can smooth the transition into the pinned frames (Algorithm 1). Only the
+way in needs that: a guide's or trajectory's frames from its `margin`-th on are pinned strict,
+honoured at every position, so they are emitted exactly as given. Left to the model inside the
+margin, every frame was re-predicted at the lowest levels, where the network is least exact:
+on the bundled model guide frames came out 0.22-0.31 sizes off, and a trajectory's
+displacements drifted into a path 1.3 sizes off.
 
 Symbols (paper -> code)
     Q_i, l_i, n_i    Guide.features (l_i, C), its length, Guide.start
@@ -172,8 +177,9 @@ class Controller:
         if guide.turn:
             feats = turn(feats, torch.tensor(guide.heading, dtype=torch.float64), self._top_joints)
         values = self.sampler.model.normalizer.normalize(feats)  # (L, C)
-        for i in range(length):
-            self.sampler.pin(self.stream, guide.start + i, values[i])
+        margin = self.sampler.margin
+        for i in range(length):  # the way in is the model's; the rest of the clip is exact
+            self.sampler.pin(self.stream, guide.start + i, values[i], strict=i >= margin)
         bisect.insort(self._guides, (guide.start, guide.stop))
 
     @torch.inference_mode()
@@ -195,7 +201,8 @@ class Controller:
             if self._guided(n + i):
                 continue
             height = None if trajectory.height is None else float(trajectory.height[i])
-            self._pin_root(n + i, None if i == 0 and previous is None else disp[i], height)
+            disp_i = None if i == 0 and previous is None else disp[i]
+            self._pin_root(n + i, disp_i, height, strict=i >= self.sampler.margin)
 
     @torch.inference_mode()
     def cancel_guide(self, start: int) -> None:
@@ -237,7 +244,9 @@ class Controller:
         self._path = {int(f): torch.tensor(xz, dtype=torch.float32) for f, xz in data["path"]}
 
     # -- internals --------------------------------------------------------------------------
-    def _pin_root(self, frame: int, disp: Tensor | None, height: float | None) -> None:
+    def _pin_root(
+        self, frame: int, disp: Tensor | None, height: float | None, strict: bool = False
+    ) -> None:
         """Replace the pin at `frame` by root channels only: displacement and/or height."""
         layout = self.sampler.model.layout
         raw = torch.zeros(self.sampler.channels)
@@ -249,7 +258,7 @@ class Controller:
         _unpin(self.stream, frame)
         if bool(mask.any()):
             values = self.sampler.model.normalizer.normalize(raw)  # only masked channels count
-            self.sampler.pin(self.stream, frame, values, mask)
+            self.sampler.pin(self.stream, frame, values, mask, strict)
 
     def _previous_xz(self, frame: int) -> Tensor | None:
         """The root position at frame - 1 if known or predicted by the schedule (module doc)."""
@@ -282,3 +291,4 @@ def _unpin(stream: Stream, frame: int) -> None:
     pos = frame - stream.head
     if 0 <= pos < stream.pin_mask.shape[1]:
         stream.pin_mask[:, pos] = False
+        stream.pin_strict[pos] = False

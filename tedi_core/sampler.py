@@ -275,8 +275,9 @@ class RollingSampler:
 
         Neighbours before it are the stream's last raw popped frames, after it this step's x0
         predictions of the next `smoothing` buffer positions (the lookahead the buffer has
-        anyway: no latency is added). Weights are renormalised where history is short; pinned
-        primer frames (strict) pop unchanged.
+        anyway: no latency is added). Weights are renormalised where history is short;
+        strictly pinned channels (primer, guide and trajectory frames past their way in) pop
+        unchanged.
         """
         w, s = self.smoothing, self.s
         recent = x0[:, :0] if st.recent is None else st.recent
@@ -288,5 +289,6 @@ class RollingSampler:
             lo = max(0, centre - w)
             weights = self.kernel[lo - centre + w :]
             value = (seq[:, lo : centre + w + 1] * weights).sum(dim=1) / weights.sum()
-            out.append(torch.where(st.pin_strict[j], x0[:, j], value))
+            exact = st.pin_mask[:, j] & st.pin_strict[j]  # (C,) strictly pinned channels
+            out.append(torch.where(exact, x0[:, j], value))
         return torch.stack(out)

@@ -82,21 +82,43 @@ def channels(*slices: slice) -> Tensor:
 
 @pytest.mark.parametrize("s", [1, 2, 4])
 def test_every_guide_frame_appears_in_the_output_exactly(s: int) -> None:
-    # A guide is pinned only at buffer positions >= margin, never at position 0 where frames
-    # are popped: what comes out is the model's own x0 prediction at position 0. So "appears
-    # exactly" is a claim about pin and denoiser together: the pin steers the buffer frame
-    # through the posterior steps at positions >= margin, and a denoiser that reads what the
-    # buffer holds then carries it through the margin unpinned. The snapping denoiser is that
-    # denoiser made exact: the data are a resting pose and the guide's poses, far apart, and
-    # each noisy frame is mapped to the pose it is a noised copy of. A guide frame that reaches
-    # position margin - 1 as a noised copy of itself is read back as the guide frame, and the
-    # last step to level -1 has posterior mean x0 and variance 0, so it is emitted bit for bit.
+    # A guide's first `margin` frames (its way in) are pinned only at buffer positions >=
+    # margin, never at position 0 where frames are popped: what comes out is the model's own
+    # x0 prediction at position 0. So for them "appears exactly" is a claim about pin and
+    # denoiser together (the later frames are strict pins: see the next test): the pin
+    # steers the buffer frame through the posterior steps at positions >= margin, and a
+    # denoiser that reads what the buffer holds then carries it through the margin unpinned.
+    # The snapping denoiser is that denoiser made exact: the data are a resting pose and the
+    # guide's poses, far apart, and each noisy frame is mapped to the pose it is a noised
+    # copy of. A guide frame that reaches position margin - 1 as a noised copy of itself is
+    # read back as the guide frame, and the last step to level -1 has posterior mean x0 and
+    # variance 0, so it is emitted bit for bit.
     guide = far_apart_poses(8)
     model = make_model(SnapDenoiser(torch.cat([torch.zeros(1, C), guide])))
     out = generate_features(model, 40, seed=0, frames_per_step=s, guides=[Guide(guide, 20)])
     assert torch.equal(out[20:28], guide)
     unguided = generate_features(model, 40, seed=0, frames_per_step=s)
     assert not torch.equal(unguided[20:28], guide)  # the pins put it there, not the denoiser
+
+
+@pytest.mark.parametrize("s", [1, 2])
+def test_guide_frames_past_the_way_in_come_out_bit_for_bit_from_any_network(s: int) -> None:
+    model = make_model()  # the tiny real Unet1D: it reproduces nothing by itself
+    guide = far_apart_poses(12)
+    out = generate_features(model, 48, seed=1, frames_per_step=s, guides=[Guide(guide, 24)])
+    margin = RollingSampler(model).margin
+    assert torch.equal(out[24 + margin : 36], guide[margin:])
+    assert not torch.allclose(out[24 : 24 + margin], guide[:margin])  # the model's way in
+
+
+def test_trajectory_displacements_past_the_way_in_come_out_exactly() -> None:
+    model = make_model()
+    layout = model.layout
+    xz = torch.cumsum(torch.full((20, 2), 0.5), dim=0)
+    out = generate_features(model, 48, seed=2, trajectory=Trajectory(20, xz))
+    margin = RollingSampler(model).margin
+    want = torch.diff(xz, dim=0)[margin - 1 :]  # displacements of frames 20 + margin ..
+    torch.testing.assert_close(out[20 + margin : 40, layout.root_xz], want, rtol=0, atol=1e-5)
 
 
 def test_a_guide_changes_only_the_frames_that_share_the_buffer_with_it() -> None:
