@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model(sub)
     _add_sampler(sub)
     _add_server(sub)
+    _add_soak(sub)
     return parser
 
 
@@ -112,8 +113,9 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="start tedi-serve and N WebSocket clients on loopback; delivered fps, gaps, loss",
         description="Start a tedi-serve process, time the raw batched sampler for N streams, "
         "then run N realtime clients for --seconds (fps per session, inter-arrival gaps, lost "
-        "and duplicated frames, time to first frame, server CPU) and N as-fast-as-possible "
-        "clients (the server's frames/s against the raw sampler's: its overhead).",
+        "and duplicated frames, time to first frame, server CPU, server RSS idle and with N "
+        "sessions) and N as-fast-as-possible clients (the server's frames/s against the raw "
+        "sampler's: its overhead). TEDI_DEVICE picks the device, as for tedi-serve.",
     )
     p.add_argument("--sessions", type=int, default=8, help="concurrent sessions (default 8)")
     p.add_argument("--seconds", type=float, default=20.0, help="realtime phase (default 20)")
@@ -125,6 +127,54 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
+
+
+def _add_soak(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "soak",
+        help="N realtime sessions on a tedi-serve process for minutes: memory, step latency, loss",
+        description="Start a tedi-serve process and N realtime clients for --minutes; every "
+        "--sample-seconds record the server's RSS, the engine's step latency (mean, p99) and "
+        "the slowest session's fps. Reports lost and duplicated frames and memory growth after "
+        "the warm-up against its bound; --plot draws the series (docs/reliability.md).",
+    )
+    p.add_argument("--sessions", type=int, default=8, help="concurrent sessions (default 8)")
+    p.add_argument("--minutes", type=float, default=10.0, help="length of the run (default 10)")
+    p.add_argument("--sample-seconds", type=float, default=5.0, help="sampling period (5)")
+    p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of the server (1)")
+    p.add_argument(
+        "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
+    )
+    p.add_argument("--out", help="write the report with every sample to this JSON file")
+    p.add_argument("--plot", help="draw RSS, step latency and fps over time to this PNG")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(run=_run_soak)
+
+
+def _run_soak(args: argparse.Namespace) -> int:
+    from tedi_server import soak  # the server package is optional to the core
+
+    report = soak.soak(
+        args.sessions,
+        args.minutes,
+        args.checkpoint,
+        args.threads,
+        args.frames_per_step,
+        args.sample_seconds,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+    if args.plot:
+        soak.plot(report, args.plot)
+    summary = {k: v for k, v in report.items() if k != "samples"}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for key, value in summary.items():
+            print(f"{key:>24}: {value}")
+    return 0 if all(report["targets"].values()) else 1
 
 
 def _run_server(args: argparse.Namespace) -> int:

@@ -156,6 +156,10 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
         prefix.mkdir()
         (prefix / "nginx.conf").write_text(render(CONF.read_text(), ports, front))
         globals_ = f"daemon off; pid {prefix}/nginx.pid; error_log {prefix}/error.log info;"
+        if (
+            os.geteuid() == 0
+        ):  # as root (CI) the workers would switch to nobody: keep tmp_path theirs
+            globals_ += " user root;"
         nginx = [NGINX, "-p", f"{prefix}/", "-c", f"{prefix}/nginx.conf", "-g", globals_]
         check = subprocess.run([*nginx, "-t"], capture_output=True, text=True)
         assert check.returncode == 0, check.stderr
