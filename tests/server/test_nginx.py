@@ -319,3 +319,26 @@ def _still_frames(cluster: Cluster, n: int) -> dict[str, Any]:
         "root": [[0.0, 90.0, 0.0]] * n,
         "rotations": [[[1.0, 0.0, 0.0, 0.0]] * joints] * n,
     }
+
+
+def test_the_python_client_streams_on_through_a_drain(cluster: Cluster) -> None:
+    """tedi_client reconnects on 1012 with resume: a drain is one reconnect, nothing more."""
+    from tedi_client import Client
+
+    drain = ["--from", cluster.replicas["a"], "--to", cluster.replicas["b"], "--admin-key", KEY]
+    with Client(cluster.url) as client:
+        session = next(s for s in (client.create_session() for _ in range(4)) if s.id[0] == "a")
+        seqs: list[int] = []
+        with session.frames(count=90) as frames:
+            for frame in frames:
+                seqs.append(frame.seq)
+                if len(seqs) == 30:
+                    assert drain_main(drain) == 0
+            reconnects = frames.stream.reconnects
+        assert session.status().next_seq >= 90  # REST through nginx reaches it on b
+    assert seqs == list(range(90)) and reconnects == 1
+    stream = [x for x in cluster.upstreams(session.id) if x[0].endswith("/stream")]
+    assert [ports for _, _, ports in stream] == [
+        cluster.port("a"),
+        f"{cluster.port('a')},{cluster.port('b')}",
+    ]
