@@ -128,3 +128,21 @@ def test_a_session_the_target_refuses_stays_and_goes_on(
     with connect(a.stream_url(s, pace="fast")) as ws:
         assert [m["seq"] for m in frames(ws, 20)] == list(range(20))
     assert a.http.get(f"/sessions/{s['id']}", headers=a.auth(s)).status_code == 200
+
+
+def test_a_session_being_moved_answers_503_and_closes_new_streams_with_1012(
+    pair: tuple[LiveServer, LiveServer],
+) -> None:
+    a, _ = pair
+    s = a.create(seed=3)
+    state = a.app.state.tedi
+    session = state.engine.sessions.pop(s["id"])  # what a drain does before the snapshot
+    state.moving.add(s["id"])
+    r = a.http.get(f"/sessions/{s['id']}", headers=a.auth(s))
+    assert r.status_code == 503 and r.headers["retry-after"] and "moving" in r.json()["message"]
+    with connect(a.stream_url(s)) as ws:
+        _, code, reason = until_closed(ws)
+    assert code == 1012 and "moving" in reason
+    state.moving.discard(s["id"])
+    state.engine.add(session)  # and a failed move puts it back
+    assert a.http.get(f"/sessions/{s['id']}", headers=a.auth(s)).status_code == 200
