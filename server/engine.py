@@ -5,7 +5,8 @@ of it, session.py), groups them by frames per step (streams of one s share one s
 each group is one forward pass of up to `max_batch` streams), steps them, decodes the popped
 frames and appends them to the sessions' rings. The event loop is told through
 `call_soon_threadsafe`, so it is never blocked by the model. Sessions join and leave between
-ticks; the lock is held for a whole tick and by every request that changes a stream.
+ticks; the lock is held for a whole tick and by every request that changes a stream (in a
+worker thread: the event loop never waits for it).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class Engine:
         device: str = "cpu",
         max_batch: int = 64,
         lookahead: int = 8,
-        warmup_steps: int = 8,
+        warmup_steps: int = 4,
         foot_lock: FootLockConfig | None = None,
     ) -> None:
         self.model = model
@@ -101,16 +102,20 @@ class Engine:
         """A session's foot lock (from a snapshot's `state`); None when off or legless."""
         return foot_lock_for(self.model.skeleton, self.foot_lock, state)
 
+    # add() and remove() run on the event loop, so they must not wait for a tick (up to tens of
+    # milliseconds) on the lock: a burst of creations would queue behind the model. A single
+    # dict store or pop is atomic under the GIL, and a tick only reads the dict once, copying
+    # its values (`list(...)`, also atomic), so a session added or removed mid-tick simply joins
+    # or leaves at the next one. A tick may still append frames to a session removed under
+    # it; nobody reads them.
     def add(self, session: Session) -> None:
-        with self.lock:
-            self.sessions[session.id] = session
+        self.sessions[session.id] = session
         self.wake()
 
     def remove(self, session_id: str) -> Session | None:
-        with self.lock:
-            session = self.sessions.pop(session_id, None)
-            if session is not None:
-                session.closed = True
+        session = self.sessions.pop(session_id, None)
+        if session is not None:
+            session.closed = True
         return session
 
     def locked(self, fn: Callable[[], T]) -> T:

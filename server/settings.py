@@ -59,7 +59,7 @@ class Settings(BaseSettings):
         "(close code 4008); must not exceed history_s",
     )
     warmup_steps: int = Field(
-        8, ge=1, description="forward passes that lower a new session's buffer to the staircase"
+        4, ge=1, description="forward passes that lower a new session's buffer to the staircase"
     )
     max_upload_bytes: int = Field(
         4 * 1024 * 1024, ge=1024, description="largest request body (413 beyond)"
