@@ -24,19 +24,21 @@ import torch
 from fastapi import Depends, FastAPI, Header, Query, Request, Response, WebSocket
 from fastapi.responses import PlainTextResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware.cors import CORSMiddleware
 
 from tedi_core.checkpoint import TediModel, load_model
 from tedi_core.footlock import FootLockConfig
 from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
 from tedi_core.primer import Primer
 from tedi_core.sampler import Stream
-from tedi_server import drain, errors, snapshot
+from tedi_server import drain, errors, redact, snapshot
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
 from tedi_server.errors import ApiError, error_response
 from tedi_server.inputs import motion_features
 from tedi_server.limits import BodyLimit
 from tedi_server.metrics import Metrics
+from tedi_server.origins import OriginPolicy
 from tedi_server.schemas import (
     ClipOut,
     CreateSession,
@@ -174,10 +176,20 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         version="1",
         summary="Endless motion from a rolling diffusion buffer, streamed per session.",
         lifespan=lifespan,
+        responses=errors.responses(408, 413),
     )
     app.state.tedi = state
     errors.install(app)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
+    redact.install()  # uvicorn logs WebSocket URLs, which carry browsers' tokens
+    app.add_middleware(
+        BodyLimit, max_bytes=settings.max_upload_bytes, timeout_s=settings.body_timeout_s
+    )
+    app.add_middleware(
+        CORSMiddleware,
+        allow_methods=["GET", "POST", "PUT", "DELETE"],
+        allow_headers=["Authorization", "Content-Type", "X-API-Key"],
+        **OriginPolicy.parse(settings.origins).cors(),
+    )
     _routes(app, state)
     drain.routes(app, state)
     viewer = Path(str(resources.files("tedi_viewer")))
@@ -225,11 +237,14 @@ def check_api_key(
 
 
 SessionDep = Annotated[Session, Depends(session_of)]
+# What every /sessions/{id} route may answer: no or bad token, unknown id, bad input, moving.
+SESSION_ERRORS = (401, 403, 404, 422, 503)
 
 
 def _routes(app: FastAPI, state: ServerState) -> None:
     settings, model, engine = state.settings, state.model, state.engine
     fps = model.config.fps
+    origins = OriginPolicy.parse(settings.origins)
 
     # -- sessions ---------------------------------------------------------------------------
     @app.post(
@@ -238,6 +253,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         response_model=SessionCreated,
         dependencies=[Depends(check_api_key)],
         tags=["sessions"],
+        responses=errors.responses(401, 403, 404, 422, 429, 503),
     )
     async def create_session(body: CreateSession) -> SessionCreated:
         """Create a session: a new stream (cold start or from a primer), or a snapshot's."""
@@ -261,8 +277,13 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
             primer, name = None, None
             if body.primer is not None:
-                primer, name = motion_features(
-                    body.primer, model, state.clips, settings.max_primer_frames, "primer"
+                primer, name = await asyncio.to_thread(
+                    motion_features,
+                    body.primer,
+                    model,
+                    state.clips,
+                    settings.max_primer_frames,
+                    "primer",
                 )
             stream, controller = await _new_stream(engine, seed, body.frames_per_step, primer)
             session = Session(
@@ -278,31 +299,48 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             )
         return state.add(session)
 
-    @app.get("/sessions/{session_id}", response_model=SessionStatus, tags=["sessions"])
+    @app.get(
+        "/sessions/{session_id}",
+        response_model=SessionStatus,
+        tags=["sessions"],
+        responses=errors.responses(*SESSION_ERRORS),
+    )
     async def session_status(session: SessionDep) -> SessionStatus:
         return _status(session)
 
-    @app.delete("/sessions/{session_id}", status_code=204, tags=["sessions"])
+    @app.delete(
+        "/sessions/{session_id}",
+        status_code=204,
+        tags=["sessions"],
+        responses=errors.responses(*SESSION_ERRORS),
+    )
     async def delete_session(session: SessionDep) -> Response:
         _close(state, session.id)
         return Response(status_code=204)
 
-    @app.get("/sessions/{session_id}/snapshot", tags=["sessions"])
+    @app.get(
+        "/sessions/{session_id}/snapshot",
+        tags=["sessions"],
+        responses=errors.responses(*SESSION_ERRORS),
+    )
     async def session_snapshot(session: SessionDep, history: bool = False) -> dict[str, Any]:
         """The session's complete state; POST /sessions {"snapshot": ...} continues it.
         `history=true` adds its recent frames, so that clients of the copy can resume."""
         return await state.run_on(session, lambda: snapshot.take(session, model, history))
 
     # -- primer, guides, trajectory -----------------------------------------------------------
-    @app.put("/sessions/{session_id}/primer", response_model=PrimerSet, tags=["control"])
+    @app.put(
+        "/sessions/{session_id}/primer",
+        response_model=PrimerSet,
+        tags=["control"],
+        responses=errors.responses(*SESSION_ERRORS),
+    )
     async def set_primer(session: SessionDep, body: MotionInput) -> PrimerSet:
         """Continue from this clip: frames not yet generated follow it (guides are dropped)."""
-        primer, name = motion_features(
-            body, model, state.clips, settings.max_primer_frames, "primer"
+        primer, name = await asyncio.to_thread(
+            motion_features, body, model, state.clips, settings.max_primer_frames, "primer"
         )
-        stream, controller = await asyncio.to_thread(
-            engine.new_stream, session.seed, session.s, primer
-        )
+        stream, controller = await _new_stream(engine, session.seed, session.s, primer)
 
         def swap() -> PrimerSet:
             dropped = len(session.pending_guides())
@@ -327,11 +365,13 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         status_code=201,
         response_model=GuideOut,
         tags=["control"],
-        responses={409: {"description": "too late or overlapping; see earliest_frame"}},
+        responses=errors.responses(*SESSION_ERRORS, 409, 429),
     )
     async def add_guide(session: SessionDep, body: GuideInput) -> GuideOut:
         """Schedule a clip to play from session frame `frame` (Algorithm 1 inpainting)."""
-        clip, name = motion_features(body, model, state.clips, settings.max_guide_frames, "guide")
+        clip, name = await asyncio.to_thread(
+            motion_features, body, model, state.clips, settings.max_guide_frames, "guide"
+        )
         if len(session.pending_guides()) >= settings.max_guides:
             raise ApiError(429, f"this session has {settings.max_guides} pending guides already")
 
@@ -360,12 +400,20 @@ def _routes(app: FastAPI, state: ServerState) -> None:
 
         return _guide_out(await state.run_on(session, schedule), session)
 
-    @app.get("/sessions/{session_id}/guides", response_model=list[GuideOut], tags=["control"])
+    @app.get(
+        "/sessions/{session_id}/guides",
+        response_model=list[GuideOut],
+        tags=["control"],
+        responses=errors.responses(*SESSION_ERRORS),
+    )
     async def list_guides(session: SessionDep) -> list[GuideOut]:
         return [_guide_out(g, session) for g in session.guides.values()]
 
     @app.delete(
-        "/sessions/{session_id}/guides/{guide_id}", response_model=GuideOut, tags=["control"]
+        "/sessions/{session_id}/guides/{guide_id}",
+        response_model=GuideOut,
+        tags=["control"],
+        responses=errors.responses(*SESSION_ERRORS, 409),
     )
     async def cancel_guide(session: SessionDep, guide_id: int) -> GuideOut:
         """Cancel a guide that has not started yet (409 once it is inside the margin)."""
@@ -391,7 +439,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         "/sessions/{session_id}/trajectory",
         response_model=TrajectoryOut,
         tags=["control"],
-        responses={409: {"description": "too late; see earliest_frame"}},
+        responses=errors.responses(*SESSION_ERRORS, 409),
     )
     async def set_trajectory(session: SessionDep, body: TrajectoryInput) -> TrajectoryOut:
         """Override the root path from frame `start` (x, z and optionally height)."""
@@ -427,6 +475,10 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         pace: str = "realtime",
         resume: str | None = None,
     ) -> None:
+        if not origins.allows(ws.headers.get("origin"), ws.headers.get("host")):
+            why = f"origin {ws.headers.get('origin')} is not allowed (TEDI_ORIGINS)"
+            await ws.send_denial_response(error_response(403, why))
+            return
         if session_id not in engine.sessions:
             if session_id in state.moving:
                 await ws.accept()
@@ -464,7 +516,12 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             ClipOut(name=e.name, frames=n, seconds=n / fps, source=e.source) for e, n in listing
         ]
 
-    @app.get("/healthz", response_model=Health, tags=["server"])
+    @app.get(
+        "/healthz",
+        response_model=Health,
+        tags=["server"],
+        responses={503: {"model": Health, "description": "the engine died, or draining"}},
+    )
     async def healthz(response: Response) -> Health:
         ok = engine.alive()
         if not ok or state.draining:

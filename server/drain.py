@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Annotated
 import httpx
 from fastapi import Depends, FastAPI, Header, Request
 
-from tedi_server import snapshot
+from tedi_server import errors, snapshot
 from tedi_server.errors import ApiError
 from tedi_server.schemas import (
     AdoptSession,
@@ -66,8 +66,15 @@ def check_admin_key(
 
 def routes(app: FastAPI, state: ServerState) -> None:
     admin = [Depends(check_admin_key)]
+    refused = errors.responses(401, 403, 404, 422)  # 404: the admin routes are off
 
-    @app.post("/admin/drain", response_model=DrainReport, dependencies=admin, tags=["admin"])
+    @app.post(
+        "/admin/drain",
+        response_model=DrainReport,
+        dependencies=admin,
+        tags=["admin"],
+        responses=refused,
+    )
     async def drain_route(body: DrainRequest) -> DrainReport:
         """Stop taking sessions and move every live one to `to` (docs/deploy.md)."""
         return await drain(state, body.to)
@@ -78,6 +85,7 @@ def routes(app: FastAPI, state: ServerState) -> None:
         response_model=SessionCreated,
         dependencies=admin,
         tags=["admin"],
+        responses={**refused, **errors.responses(409, 429, 503)},
     )
     async def adopt(body: AdoptSession) -> SessionCreated:
         """Continue a session moved from another replica, under its own id and token."""

@@ -2,7 +2,8 @@
 
 Status codes (DESIGN.md section 6): 401 no token, 403 wrong token or API key, 404 unknown
 session, guide or clip, 409 a guide or trajectory too late or overlapping (with the earliest
-frame that can be honoured), 413 too large, 422 malformed input, 429 at capacity.
+frame that can be honoured), 413 too large, 422 malformed input, 429 at capacity. `responses`
+declares them in the OpenAPI schema, so that the schema names every status a route answers.
 """
 
 from __future__ import annotations
@@ -14,12 +15,15 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from tedi_server.schemas import ErrorOut
+
 CODES = {
     400: "bad_request",
     401: "unauthorized",
     403: "forbidden",
     404: "not_found",
     405: "method_not_allowed",
+    408: "timeout",
     409: "conflict",
     413: "too_large",
     415: "unsupported_media_type",
@@ -28,6 +32,33 @@ CODES = {
     500: "internal",
     503: "unavailable",
 }
+
+
+WHEN = {
+    401: "no session token, a malformed Authorization header, or no API key where one is needed",
+    403: "wrong session token or key",
+    408: "the request body did not arrive within TEDI_BODY_TIMEOUT_S",
+    404: "unknown session, guide or clip",
+    409: "too late or overlapping (earliest_frame says when), or no longer cancellable",
+    413: "request body over TEDI_MAX_UPLOAD_BYTES, or a clip over its frame limit",
+    422: "malformed input: body or parameters, BVH, skeleton, NaN, a refused snapshot",
+    429: "at capacity: TEDI_MAX_SESSIONS sessions, or TEDI_MAX_GUIDES pending guides",
+    503: "the replica is draining, or the session is moving to another replica",
+}
+
+
+def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI `responses` of a route that may answer these error statuses."""
+    return {s: {"model": ErrorOut, "description": WHEN[s]} for s in statuses}
+
+
+class BodyRefused(StarletteHTTPException):
+    """A request body refused while it streams in (limits.py). It is raised from `receive`,
+    inside FastAPI's body reading, which re-raises HTTPExceptions and turns others into 400."""
+
+    def __init__(self, status: int, message: str, **details: Any) -> None:
+        super().__init__(status, message, headers={"Connection": "close"})
+        self.details = details
 
 
 class ApiError(Exception):
@@ -64,4 +95,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, err: StarletteHTTPException) -> JSONResponse:
-        return error_response(err.status_code, str(err.detail))
+        if err.status_code == 400:  # FastAPI could not read the body: not UTF-8, nested too deep
+            return error_response(422, f"invalid request: the body is not JSON ({err.detail})")
+        details = err.details if isinstance(err, BodyRefused) else {}
+        response = error_response(err.status_code, str(err.detail), **details)
+        response.headers.update(err.headers or {})
+        return response

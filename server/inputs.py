@@ -1,21 +1,27 @@
 """Uploaded motion (a clip name, BVH text or JSON frames) turned into features, with limits.
 
 Every problem becomes an ApiError with the contract's status: 404 unknown clip, 413 longer
-than the limit, 422 malformed, of another skeleton, or not finite.
+than the limit, 422 malformed, of another skeleton, or not finite. The frame limit is checked
+on the length a clip will have at the model's fps before it is resampled: a two-frame clip at
+0.001 fps would otherwise become 60,000 frames in memory (the upload's "zip bomb").
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
 from tedi_core.bvh import BvhError, parse_bvh
 from tedi_core.checkpoint import TediModel
-from tedi_core.motion import Motion
+from tedi_core.motion import Motion, snap_fps
 from tedi_core.primer import Primer, primer_from_bvh, primer_from_motion
 from tedi_core.rotations import quat_to_matrix
 from tedi_server.clips import ClipLibrary
 from tedi_server.errors import ApiError
 from tedi_server.schemas import FramesInput, MotionInput
+
+MAX_VALUE = 1e6  # |feature| and |root position|: 10 km in cm, the bound of schemas.Position
 
 
 def motion_features(
@@ -32,7 +38,9 @@ def motion_features(
         name = given.clip
     elif given.bvh is not None:
         try:
-            primer = primer_from_bvh(parse_bvh(given.bvh), model.skeleton, model.config.fps)
+            bvh = parse_bvh(given.bvh)
+            _check_length(bvh.num_frames, snap_fps(bvh.fps), model, max_frames, what)
+            primer = primer_from_bvh(bvh, model.skeleton, model.config.fps)
         except BvhError as err:
             raise ApiError(422, f"{what}: malformed BVH: {err}") from err
         except ValueError as err:
@@ -40,18 +48,28 @@ def motion_features(
         name = "upload.bvh"
     else:
         assert given.frames is not None
+        _check_length(len(given.frames.root), given.frames.fps, model, max_frames, what)
         primer = _from_frames(given.frames, model, what)
         name = "upload.frames"
-    n = int(primer.features.shape[0])
-    if n > max_frames:
-        raise ApiError(
-            413,
-            f"{what} has {n} frames at {model.config.fps:g} fps, the limit is {max_frames}",
-            limit_frames=max_frames,
-        )
+    _check_length(int(primer.features.shape[0]), model.config.fps, model, max_frames, what)
     if not bool(torch.isfinite(primer.features).all()):
         raise ApiError(422, f"{what} holds values that are not finite")
+    if max(float(primer.features.abs().max()), float(primer.end_xz.abs().max())) > MAX_VALUE:
+        raise ApiError(422, f"{what} holds positions beyond {MAX_VALUE:g} (the model's units)")
     return primer, name
+
+
+def _check_length(n: int, fps: float, model: TediModel, max_frames: int, what: str) -> None:
+    """413 if n frames at `fps` are more than max_frames at the model's fps (Motion.resample's
+    length, computed before any resampling)."""
+    rate = model.config.fps
+    m = n if math.isclose(fps, rate, rel_tol=1e-6) else math.floor((n - 1) * rate / fps + 1e-6) + 1
+    if m > max_frames:
+        raise ApiError(
+            413,
+            f"{what} has {m} frames at {rate:g} fps, the limit is {max_frames}",
+            limit_frames=max_frames,
+        )
 
 
 def _from_frames(frames: FramesInput, model: TediModel, what: str) -> Primer:

@@ -7,20 +7,41 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+# World positions in the model's units (cm for the bundled model), 10 km either way: finite is
+# not enough, a path from -1e308 to 1e308 moves by inf per frame and poisons the buffer.
+Position = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]
+QuatPart = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]  # normalised later
+Seq = Annotated[int, Field(gt=-(2**53), lt=2**53)]  # a session frame number
 
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class Problem(BaseModel):
+    where: str = Field(description="the field at fault, dotted: body.xz.0.1")
+    problem: str
+
+
+class ErrorOut(BaseModel):
+    """Every error's body (errors.py); some statuses add the fields below."""
+
+    error: str = Field(description="short code of the status: not_found, conflict, ...")
+    message: str = Field(description="a sentence for humans")
+    earliest_frame: int | None = Field(None, description="409: the first seq accepted")
+    limit_bytes: int | None = Field(None, description="413: the request body limit")
+    limit_frames: int | None = Field(None, description="413: the primer or guide frame limit")
+    problems: list[Problem] | None = Field(None, description="422: every schema error")
+
+
 class FramesInput(Strict):
     """Motion as frames, in the stream's own frame format (docs/protocol.md)."""
 
     fps: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)]
-    root: list[tuple[Finite, Finite, Finite]] = Field(
+    root: list[tuple[Position, Position, Position]] = Field(
         min_length=1, description="per frame, the root joint's world position (x, y, z)"
     )
-    rotations: list[list[tuple[Finite, Finite, Finite, Finite]]] = Field(
+    rotations: list[list[tuple[QuatPart, QuatPart, QuatPart, QuatPart]]] = Field(
         min_length=1,
         description="per frame, every joint's local rotation as a quaternion (w, x, y, z)",
     )
@@ -44,7 +65,7 @@ class MotionInput(Strict):
 class CreateSession(Strict):
     seed: int | None = Field(None, ge=0, lt=2**63, description="random seed; unset: drawn")
     frames_per_step: int = Field(1, description="frames per forward pass (as trained: 1, 2, 4)")
-    fps: float | None = Field(None, description="must be the model's fps when given")
+    fps: Finite | None = Field(None, description="must be the model's fps when given")
     primer: MotionInput | None = Field(None, description="the clip the stream continues")
     snapshot: dict[str, Any] | None = Field(
         None, description="a GET /sessions/{id}/snapshot body: continue that stream exactly"
@@ -68,7 +89,7 @@ class PrimerSet(BaseModel):
 
 
 class GuideInput(MotionInput):
-    frame: int = Field(description="session seq at which the guide's first frame plays")
+    frame: Seq = Field(description="session seq at which the guide's first frame plays")
     turn: bool = Field(False, description="turn the clip about the vertical axis first")
     heading: Finite = Field(0.0, description="radians, counter-clockwise from above (with turn)")
 
@@ -82,9 +103,9 @@ class GuideOut(BaseModel):
 
 
 class TrajectoryInput(Strict):
-    start: int = Field(description="session seq of xz[0]")
-    xz: list[tuple[Finite, Finite]] = Field(min_length=1, description="root ground positions")
-    height: list[Finite] | None = Field(None, description="root heights, one per xz")
+    start: Seq = Field(description="session seq of xz[0]")
+    xz: list[tuple[Position, Position]] = Field(min_length=1, description="root ground positions")
+    height: list[Position] | None = Field(None, description="root heights, one per xz")
 
 
 class TrajectoryOut(BaseModel):

@@ -64,6 +64,15 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(
         4 * 1024 * 1024, ge=1024, description="largest request body (413 beyond)"
     )
+    body_timeout_s: float = Field(
+        30.0, gt=0, description="a request body must arrive within this many seconds (408 beyond)"
+    )
+    origins: str = Field(
+        "localhost",
+        description="browser origins allowed to call the API (CORS) and open streams, "
+        "comma-separated (http://game.example:8080); 'localhost': any port of localhost, "
+        "127.0.0.1 and [::1]; '*': any; the server's own origin is always allowed",
+    )
     max_guide_frames: int = Field(900, ge=1, description="longest guide clip, in frames")
     max_guides: int = Field(32, ge=1, description="pending guides per session at most")
     max_primer_frames: int = Field(

@@ -27,6 +27,7 @@ from tedi_server.frames import Frame
 from tedi_server.session import GuideRecord, Session
 
 FORMAT = "tedi-stream-session/1"
+MAX_SEQ = 2**53  # frame numbers above are refused: no session lives that long
 
 
 def tensor_to_json(t: Tensor) -> dict[str, Any]:
@@ -121,7 +122,7 @@ def restore(
         )
     try:
         return _restore(data, model, sampler, session_id, history_frames)
-    except (KeyError, TypeError, IndexError, RuntimeError) as err:
+    except (KeyError, TypeError, IndexError, AttributeError, OverflowError, RuntimeError) as err:
         raise ValueError(f"incomplete or malformed snapshot ({type(err).__name__}: {err})") from err
 
 
@@ -151,6 +152,7 @@ def _restore(
             raise ValueError(f"snapshot {name} has shape {tuple(t.shape)}, expected {shape}")
     if not bool(torch.isfinite(buffer).all()):
         raise ValueError("snapshot buffer holds values that are not finite")
+    _check_counters(data, s, levels, sampler)
     gen = torch.Generator(device=sampler.device)
     gen.set_state(tensor_from_json(s["generator"], ("uint8",)))
     device = sampler.device
@@ -207,6 +209,35 @@ def _restore(
         frames = _history_from_json(data["history"], model, session.next_seq, session.fps)
         session.ring.extend(frames)  # the ring keeps this server's TEDI_HISTORY_S of them
     return session
+
+
+def _in_range(name: str, value: Any, low: int, high: int) -> int:
+    number = int(value)
+    if not low <= number < high:
+        raise ValueError(f"snapshot {name} {number} is outside [{low}, {high})")
+    return number
+
+
+def _check_counters(
+    data: dict[str, Any], stream: dict[str, Any], levels: Tensor, sampler: RollingSampler
+) -> None:
+    """Refuse counters a stream cannot have: the engine would fail on every tick of a stream
+    with a warm-up stride below 1 or levels outside the staircase (and every session with it),
+    and a head far below 0 would burn forward passes for nothing."""
+    k = sampler.k
+    _in_range("seed", data["seed"], 0, 2**63)
+    offset = _in_range("offset", data["offset"], 0, MAX_SEQ)
+    _in_range("next_seq", data["next_seq"], offset, MAX_SEQ)
+    _in_range("stream head", stream["head"], -k, MAX_SEQ)
+    _in_range("warmup_stride", stream["warmup_stride"], 1, k - sampler.s + 1)
+    if bool((levels < 0).any()) or bool((levels >= k).any()):
+        raise ValueError(f"snapshot levels must lie in [0, {k})")
+    for g in data["guides"]:
+        _in_range("guide start", g["start"], -MAX_SEQ, MAX_SEQ)
+        _in_range("guide stop", g["stop"], -MAX_SEQ, MAX_SEQ)
+    if data["trajectory"] is not None:
+        for value in data["trajectory"]:
+            _in_range("trajectory", value, -MAX_SEQ, MAX_SEQ)
 
 
 def _history_to_json(frames: list[Frame]) -> dict[str, Any]:

@@ -1,0 +1,126 @@
+"""Schemathesis against the server's own OpenAPI schema, on a live server (issue 9).
+
+Every operation gets generated requests, with a live session's id and token, a live id with a
+wrong or no token, or whatever the schema allows: no 5xx, every status, header and body as the
+schema declares, and a session streaming next to it all the while loses no frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from schemathesis.checks import positive_data_acceptance
+
+from tedi_core.bvh import format_bvh
+from tests.server.conftest import LiveServer, make_server
+from tests.server.probes import Watcher
+from tests.synthetic import synthetic_clip
+
+# Schema-valid is not always valid: a primer's root and rotation counts must agree, a guide
+# must not start inside the margin. Those 422s and 409s are the contract (docs/protocol.md).
+EXCLUDED = [positive_data_acceptance]
+EXAMPLES = 40  # per operation: about 300 requests in all, 30-40 s on a busy 2-core CPU
+API_KEY = "fuzz-key"
+POOL = 3  # sessions whose ids and tokens the fuzzer uses
+CLIP_BVH = format_bvh(synthetic_clip(24, 30.0, 5).to_bvh())
+
+
+@pytest.fixture(scope="module")
+def fuzzed() -> Iterator[LiveServer]:
+    for live in make_server(max_sessions=24, api_key=API_KEY):
+        live.http.headers["X-API-Key"] = API_KEY  # the fixtures' own sessions
+        yield live
+
+
+@pytest.fixture(scope="module")
+def pool(fuzzed: LiveServer) -> list[dict[str, Any]]:
+    return [fuzzed.create(seed=10 + i) for i in range(POOL)]
+
+
+CREDENTIALS = st.sampled_from(["valid", "wrong", "none", "generated"])
+
+
+def _use_session(
+    case: Any, fuzzed: LiveServer, pool: list[dict[str, Any]], who: int, how: str
+) -> dict[str, Any] | None:
+    """Point a session route at pool session `who`, with its token, a wrong one or none (or
+    POST /sessions at the API key); the session's status, or None where there is none."""
+    if case.operation.path == "/sessions" and how != "generated":
+        keys = {"valid": API_KEY, "wrong": "not-the-key"}
+        headers = {k: v for k, v in (case.headers or {}).items() if k.lower() != "x-api-key"}
+        case.headers = {**headers, **({"X-API-Key": keys[how]} if how in keys else {})}
+    if "session_id" not in (case.path_parameters or {}) or how == "generated":
+        return None
+    session = pool[who]
+    status = fuzzed.http.get(f"/sessions/{session['id']}", headers=fuzzed.auth(session))
+    if status.is_error:
+        pool[who] = session = fuzzed.create(seed=20 + who)  # the fuzzer deleted it
+        status = fuzzed.http.get(f"/sessions/{session['id']}", headers=fuzzed.auth(session))
+    case.path_parameters["session_id"] = session["id"]
+    headers = {k: v for k, v in (case.headers or {}).items() if k.lower() != "authorization"}
+    query = {k: v for k, v in (case.query or {}).items() if k != "token"}
+    if how == "valid":
+        headers["Authorization"] = f"Bearer {session['token']}"
+    elif how == "wrong":
+        headers["Authorization"] = f"Bearer {'0' * 40}"
+    case.headers, case.query = headers, query
+    return dict(status.json())
+
+
+def _steer(case: Any, status: dict[str, Any] | None, data: st.DataObject) -> None:
+    """Half the time, make a body reach past validation: a clip of the model's skeleton, and
+    a frame near the earliest schedulable one (random ones are all 422 or 409)."""
+    body = case.body
+    if not isinstance(body, dict) or not data.draw(st.booleans()):
+        return
+    path = case.operation.path
+    clip = body.get("primer") if path == "/sessions" else body
+    if isinstance(clip, dict) and path.endswith(("/sessions", "/primer", "/guides")):
+        clip.pop("clip", None)
+        clip.pop("frames", None)
+        clip["bvh"] = CLIP_BVH
+    for key in ("frame", "start"):
+        if key in body and status is not None:
+            body[key] = status["earliest_schedulable"] + data.draw(st.integers(-3, 120))
+
+
+def _fuzz(operation: Any, fuzzed: LiveServer, pool: list[dict[str, Any]]) -> None:
+    @settings(
+        max_examples=EXAMPLES,
+        deadline=None,
+        suppress_health_check=list(HealthCheck),
+        database=None,
+        derandomize=True,
+    )
+    @given(case=operation.as_strategy(), data=st.data())
+    def run(case: Any, data: st.DataObject) -> None:
+        who = data.draw(st.integers(0, POOL - 1))
+        how = data.draw(CREDENTIALS)
+        _steer(case, _use_session(case, fuzzed, pool, who, how), data)
+        case.call_and_validate(excluded_checks=EXCLUDED)
+
+    run()
+
+
+def test_every_operation_answers_as_its_schema_says_and_no_frame_is_lost(
+    fuzzed: LiveServer, pool: list[dict[str, Any]]
+) -> None:
+    watcher = Watcher(fuzzed.stream_url(fuzzed.create(seed=1)))
+    watcher.start()
+    api = schemathesis.openapi.from_url(f"{fuzzed.url}/openapi.json")
+    failures, labels = [], []
+    for result in api.get_all_operations():
+        operation = result.ok()
+        labels.append(operation.label)
+        try:
+            _fuzz(operation, fuzzed, pool)
+        except (Exception, BaseExceptionGroup) as err:  # all operations run, all failures shown
+            failures.append(f"{operation.label}: {err}")
+    assert len(labels) >= 13, labels
+    assert not failures, "\n\n".join(failures)
+    watcher.finish()
