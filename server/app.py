@@ -156,6 +156,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         lookahead=settings.lookahead_frames,
         warmup_steps=settings.warmup_steps,
         foot_lock=FootLockConfig() if settings.foot_lock else None,
+        precision=settings.precision,
     )
     state = ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 

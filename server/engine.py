@@ -25,7 +25,7 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.guidance import Controller
 from tedi_core.primer import Primer
-from tedi_core.sampler import RollingSampler, Stream
+from tedi_core.sampler import Precision, RollingSampler, Stream
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session
@@ -44,6 +44,7 @@ class Engine:
         lookahead: int = 8,
         warmup_steps: int = 4,
         foot_lock: FootLockConfig | None = None,
+        precision: Precision = "float32",
     ) -> None:
         self.model = model
         self.metrics = metrics
@@ -52,7 +53,8 @@ class Engine:
         self.lookahead = lookahead
         self.foot_lock = foot_lock  # None: streams go out as generated
         self.samplers = {
-            s: RollingSampler(model, s, device=self.device) for s in model.config.frames_per_step
+            s: RollingSampler(model, s, device=self.device, precision=precision)
+            for s in model.config.frames_per_step
         }
         k = model.config.window
         self.warmup_stride = {  # levels per warm-up step so a start takes `warmup_steps` passes

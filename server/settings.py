@@ -5,6 +5,8 @@ The README's table of settings is this class: keep the two in step.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
@@ -57,6 +59,11 @@ class Settings(BaseSettings):
         gt=0,
         description="a client further behind the session's newest frame than this is closed "
         "(close code 4008); must not exceed history_s",
+    )
+    precision: Literal["float32", "bfloat16"] = Field(
+        "float32",
+        description="the network's arithmetic: bfloat16 steps batches of 8 about 1.5x faster on "
+        "a CPU with bf16 units, but streams are no longer bit-identical across batches",
     )
     warmup_steps: int = Field(
         4, ge=1, description="forward passes that lower a new session's buffer to the staircase"

@@ -31,6 +31,12 @@ predicts them: a centred low-pass filter at no added latency, since the buffer h
 future frames anyway. Only the output is filtered; the buffer, and so the model's own
 continuation, is untouched. Default: metadata["sampling"]["smoothing"], else 0 (off).
 
+Precision. "bfloat16" runs the network under torch.autocast (the buffer, posterior and pins
+stay float32): on this 2-core CPU a batch of 8 streams steps about 1.5x faster, a single stream
+slower. Its outputs differ from float32 ones in the last bits, and may depend on the batch a
+stream shares (the kernels block by batch size), so only float32 keeps a stream bit-identical
+alone and in any batch, and across servers for snapshots.
+
 Starting. A stream never emits a frame the model has not fully denoised:
 - with no primer (cold start), the buffer starts as pure noise at the top level and is
   lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
@@ -47,6 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 from torch import Tensor
@@ -56,6 +63,8 @@ from tedi_core.denoiser import Denoiser
 from tedi_core.schedule import NoiseSchedule, staircase
 
 DEFAULT_MARGIN = 5
+Precision = Literal["float32", "bfloat16"]
+PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
 
 
 @dataclass
@@ -94,6 +103,7 @@ class RollingSampler:
         temperature: float | None = None,
         hot_from: int | None = None,
         smoothing: int | None = None,
+        precision: Precision = "float32",
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -129,6 +139,9 @@ class RollingSampler:
         offsets = torch.arange(-self.smoothing, self.smoothing + 1, device=self.device)
         sigma = max(self.smoothing, 1) / 2
         self.kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)  # (2 w + 1,) Gaussian weights
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.precision = precision
 
     # -- starting ---------------------------------------------------------------------------
     def start(
@@ -217,11 +230,12 @@ class RollingSampler:
         at_stairs = torch.all(levels == self.stairs, dim=1, keepdim=True)  # (B, 1) streaming
         steady = bool(at_stairs.all())
         # streaming streams share the cached staircase embedding; warm-up ones need their own
-        if steady:
-            x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
-        else:
-            x0 = self.denoiser(x, levels)
-        x0 = self._inpaint(x0, streams)
+        with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
+            if steady:
+                x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
+            else:
+                x0 = self.denoiser(x, levels)
+        x0 = self._inpaint(x0.float(), streams)
         # while warming up a position stops at its staircase level; once there, all move s down
         floor = torch.where(at_stairs, torch.full_like(levels, -1), self.stairs.expand_as(levels))
         stride = torch.tensor([st.warmup_stride for st in streams], device=self.device)[:, None]

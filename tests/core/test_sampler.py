@@ -269,3 +269,17 @@ def test_a_smoothed_stream_rebuilt_from_its_state_continues_identically() -> Non
     torch.testing.assert_close(
         torch.cat(run(sampler, stream, 10)), torch.cat(run(sampler, copy, 10)), rtol=0, atol=0
     )
+
+
+def test_bfloat16_precision_stays_close_to_float32_and_bad_precisions_are_refused() -> None:
+    model = make_model()
+    exact = RollingSampler(model, 1)
+    fast = RollingSampler(model, 1, precision="bfloat16")
+    a, b = exact.start(4), fast.start(4)
+    out_a = torch.cat(run(exact, a, 30))
+    out_b = torch.cat(run(fast, b, 30))
+    assert out_b.dtype == torch.float32 and bool(torch.isfinite(out_b).all())
+    assert not torch.equal(out_a, out_b)  # the network really ran in bfloat16
+    assert float((out_a - out_b).abs().mean()) < 0.05 * float(out_a.abs().mean())
+    with pytest.raises(ValueError, match="precision must be one of"):
+        RollingSampler(model, 1, precision="float16")  # type: ignore[arg-type]
