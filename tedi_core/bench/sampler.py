@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from tedi_core.checkpoint import TediModel
-from tedi_core.sampler import RollingSampler
+from tedi_core.sampler import Precision, RollingSampler
 
 
 @dataclass(frozen=True)
@@ -33,13 +33,14 @@ def bench_sampler(
     frames_per_step: Sequence[int] | None = None,
     steps: int = 50,
     on_row: Callable[[SamplerBenchRow], None] | None = None,
+    precision: Precision = "float32",
 ) -> list[SamplerBenchRow]:
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []
     device = next(model.network.parameters()).device  # where load_model put it
     for s in frames_per_step or model.config.frames_per_step:
-        sampler = RollingSampler(model, s, device=device)
+        sampler = RollingSampler(model, s, device=device, precision=precision)
         for b in streams:
             batch = [sampler.start(seed) for seed in range(b)]
             for _ in range(sampler.warmup_steps(batch[0]) + 2):

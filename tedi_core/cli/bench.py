@@ -24,6 +24,7 @@ from tedi_core.bench.model import (
 )
 from tedi_core.bench.sampler import bench_sampler, rows_to_dicts
 from tedi_core.checkpoint import CheckpointError, load_model
+from tedi_core.sampler import PRECISIONS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -103,6 +104,12 @@ def _add_sampler(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     p.add_argument("--steps", type=int, default=50, help="timed steps (default 50)")
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="float32",
+        help="the network's arithmetic (default float32; bfloat16 runs it under autocast)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(run=_run_sampler)
 
@@ -207,13 +214,15 @@ def _run_sampler(args: argparse.Namespace) -> int:
         args.frames_per_step,
         args.steps,
         on_row=lambda r: print(f"measured {r}", file=sys.stderr, flush=True),
+        precision=args.precision,
     )
     if args.json:
-        print(
-            json.dumps(
-                {"threads": torch.get_num_threads(), "results": rows_to_dicts(rows)}, indent=2
-            )
-        )
+        report = {
+            "threads": torch.get_num_threads(),
+            "precision": args.precision,
+            "results": rows_to_dicts(rows),
+        }
+        print(json.dumps(report, indent=2))
         return 0
     print(
         f"{'streams':>7} {'s':>3} {'p50 ms':>9} {'p99 ms':>9} {'fps total':>11} {'fps/stream':>11}"
