@@ -34,9 +34,14 @@ class ServerProcess:
     """A tedi-serve process on a free loopback port while the `with` block runs."""
 
     def __init__(
-        self, checkpoint: str | None = None, threads: int = 1, env: dict[str, str] | None = None
+        self,
+        checkpoint: str | None = None,
+        threads: int = 1,
+        env: dict[str, str] | None = None,
+        args: tuple[str, ...] = ("--log-level", "warning"),
     ) -> None:
         self.port = free_port()
+        self.args = args  # more tedi-serve options
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {
             **os.environ,
@@ -54,8 +59,7 @@ class ServerProcess:
         return self._process.pid
 
     def __enter__(self) -> ServerProcess:
-        cmd = [sys.executable, "-m", "tedi_server.cli", "--port", str(self.port)]
-        cmd += ["--log-level", "warning"]
+        cmd = [sys.executable, "-m", "tedi_server.cli", "--port", str(self.port), *self.args]
         self._process = subprocess.Popen(
             cmd, env=self.env, stdout=subprocess.DEVNULL, stderr=self._log
         )
