@@ -12,10 +12,7 @@ back to the raw pose over `ease_frames` frames (smoothstep weights, no snap); it
 early when the raw foot drifts too far from it, when its goal leaves the leg's reach, and before
 frames held for a guide, which come out exactly as generated.
 
-Glossary
-    H, K, A   world positions (..., 3) of the hip (upper leg), knee (lower leg), ankle (foot)
-    l1, l2    bone lengths |K - H| and |A - K|; d = |goal - H| clamped into the leg's reach
-    D_h, D_k  world-frame rotations (..., 3, 3) applied to the upper and lower leg
+Glossary (the leg symbols H, K, A, l1, l2, D_h, D_k are ik.py's)
     w, s      a point's lock weight in [0, 1] (1 planted, 0 once let go), s = w^2 (3 - 2 w)
 Points are numbered as the contact labels: 0 left heel, 1 left toe, 2 right heel, 3 right toe.
 """
@@ -31,8 +28,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from tedi_core.ik import LegChain, leg_chains, rotation_between, two_bone_ik
 from tedi_core.motion import Motion
-from tedi_core.rotations import axis_angle_to_matrix
 from tedi_core.skeleton import Skeleton, SkeletonError, forward_kinematics
 
 Phase = Literal["free", "planted", "easing"]
@@ -52,76 +49,6 @@ class FootLockConfig:
     def __post_init__(self) -> None:
         if not 0 < self.off <= self.on < 1 or self.ease_frames < 1 or not 0 < self.soft <= 1:
             raise ValueError(f"invalid foot lock config {self}")
-
-
-@dataclass(frozen=True)
-class LegChain:
-    hip: int  # the upper leg joint: its rotation swings the thigh
-    knee: int  # the lower leg joint
-    ankle: int  # the foot joint (the heel contact point)
-    toe: int  # the toe joint, a child of the ankle (the toe contact point)
-
-
-def leg_chains(skeleton: Skeleton) -> tuple[LegChain, LegChain]:
-    """(left, right) hip-knee-ankle-toe chains from the contact joints; SkeletonError if none."""
-    heel_l, toe_l, heel_r, toe_r = skeleton.foot_joints()
-    body = set(skeleton.body_joints()) - {skeleton.root}
-    legs = []
-    for ankle, toe in ((heel_l, toe_l), (heel_r, toe_r)):
-        knee = skeleton.parents[ankle]
-        hip = skeleton.parents[knee] if knee >= 0 else -1
-        if skeleton.parents[toe] != ankle or not {hip, knee} <= body:
-            raise SkeletonError(
-                f"no hip-knee-ankle-toe chain below the root ends at {skeleton.names[toe]!r}"
-            )
-        legs.append(LegChain(hip, knee, ankle, toe))
-    return legs[0], legs[1]
-
-
-def _unit(v: Tensor) -> Tensor:
-    return v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-
-
-def _angle(u: Tensor, v: Tensor) -> Tensor:
-    return torch.acos((_unit(u) * _unit(v)).sum(-1).clamp(-1.0, 1.0))
-
-
-def _rotation_between(u: Tensor, v: Tensor, fraction: Tensor | float = 1.0) -> Tensor:
-    """(..., 3, 3) `fraction` of the shortest rotation taking direction u to direction v."""
-    axis = _unit(torch.linalg.cross(u, v))  # zero where u and v are parallel: the identity
-    return axis_angle_to_matrix(axis * (_angle(u, v) * fraction)[..., None])
-
-
-def two_bone_ik(
-    hip: Tensor, knee: Tensor, ankle: Tensor, goal: Tensor, pole: Tensor, soft: float = 1.0
-) -> tuple[Tensor, Tensor]:
-    """World rotations (D_h, D_k), (..., 3, 3), that put the ankle at `goal` (law of cosines).
-
-    hip, knee, ankle, goal, pole: (..., 3). D_h turns the upper leg about H, D_k the lower leg
-    (the new ankle is H + D_h (K - H) + D_k (A - K)). The knee bends in the plane of H, K, A
-    (`pole`, a direction the knee points to, only where the leg is straight). The distance
-    d = |goal - H| is clamped into [|l1 - l2|, l1 + l2); beyond `soft` (l1 + l2) it is eased
-    towards full extension, so the knee never snaps straight. Never NaN, even for goal = H.
-    """
-    ha, hk, ka = ankle - hip, knee - hip, ankle - knee
-    l1, l2 = hk.norm(dim=-1), ka.norm(dim=-1)
-    reach = l1 + l2
-    ratio = (goal - hip).norm(dim=-1) / reach
-    if soft < 1:
-        eased = soft + (1 - soft) * (1 - torch.exp(-(ratio - soft) / (1 - soft)))
-        ratio = torch.where(ratio > soft, eased, ratio)
-    d = (ratio * reach).clamp(min=(l1 - l2).abs() + 1e-9 * reach, max=reach * (1 - 1e-9))
-    bend = torch.linalg.cross(ha, hk)
-    straight = bend.norm(dim=-1, keepdim=True) < 1e-6 * (l1 * l2)[..., None]
-    axis = _unit(torch.where(straight, torch.linalg.cross(ha, pole), bend))  # (..., 3)
-    hip_now, knee_now = _angle(ha, hk), _angle(-hk, ka)
-    hip_want = torch.acos(((l1**2 + d**2 - l2**2) / (2 * l1 * d)).clamp(-1.0, 1.0))
-    knee_want = torch.acos(((l1**2 + l2**2 - d**2) / (2 * l1 * l2)).clamp(-1.0, 1.0))
-    r0 = axis_angle_to_matrix(axis * (hip_want - hip_now)[..., None])
-    r1 = axis_angle_to_matrix(axis * (knee_want - knee_now)[..., None])
-    bent = r0 @ (hk + (r1 @ ka[..., None]).squeeze(-1))[..., None]  # (..., 3, 1) new H -> A
-    swing = _rotation_between(bent.squeeze(-1), goal - hip)
-    return swing @ r0, swing @ r0 @ r1
 
 
 def _smooth(w: float) -> float:
@@ -314,7 +241,7 @@ def _pose_legs(
     goal, toe_goal, pivot = goals[..., 0:3], goals[..., 3:6], goals[..., 6]
     d_h, d_k = two_bone_ik(h, k, a, goal, t - a, soft)  # (B, N, 2, 3, 3)
     hip_rot, knee_rot = d_h @ glob[..., hip, :, :], d_k @ glob[..., knee, :, :]
-    foot_rot = _rotation_between(t - a, toe_goal - goal, pivot) @ glob[..., ankle, :, :]
+    foot_rot = rotation_between(t - a, toe_goal - goal, pivot) @ glob[..., ankle, :, :]
     local = (
         glob[..., parent, :, :].transpose(-1, -2) @ hip_rot,
         hip_rot.transpose(-1, -2) @ knee_rot,

@@ -6,15 +6,8 @@ import pytest
 import torch
 from torch import Tensor
 
-from tedi_core.footlock import (
-    FootLock,
-    FootLockConfig,
-    foot_lock_for,
-    held_frames,
-    leg_chains,
-    lock_motion,
-    two_bone_ik,
-)
+from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for, held_frames, lock_motion
+from tedi_core.ik import leg_chains, two_bone_ik
 from tedi_core.motion import Motion
 from tedi_core.rotations import euler_to_matrix
 from tedi_core.skeleton import forward_kinematics
