@@ -9,12 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from typing import Any
+from urllib.parse import urlencode
 
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from schemathesis.checks import positive_data_acceptance
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
 
 from tedi_core.bvh import format_bvh
 from tests.server.conftest import LiveServer, make_server
@@ -24,7 +27,7 @@ from tests.synthetic import synthetic_clip
 # Schema-valid is not always valid: a primer's root and rotation counts must agree, a guide
 # must not start inside the margin. Those 422s and 409s are the contract (docs/protocol.md).
 EXCLUDED = [positive_data_acceptance]
-EXAMPLES = 40  # per operation: about 300 requests in all, 30-40 s on a busy 2-core CPU
+EXAMPLES = 100  # per operation, at most (hypothesis stops early on small inputs)
 API_KEY = "fuzz-key"
 POOL = 3  # sessions whose ids and tokens the fuzzer uses
 CLIP_BVH = format_bvh(synthetic_clip(24, 30.0, 5).to_bvh())
@@ -124,3 +127,32 @@ def test_every_operation_answers_as_its_schema_says_and_no_frame_is_lost(
     assert len(labels) >= 13, labels
     assert not failures, "\n\n".join(failures)
     watcher.finish()
+
+
+WS_CLOSE_CODES = {4401, 4403, 4404, 4410, 4422}  # what a bad query may get (docs/protocol.md)
+QUERY_VALUE = st.one_of(
+    st.text(max_size=30),
+    st.integers().map(str),
+    st.sampled_from(["msgpack", "json", "fast", "realtime", "true", "false", "-1", "0", "1e9"]),
+)
+
+
+def test_stream_query_parameters_get_frames_or_a_documented_close(live: LiveServer) -> None:
+    """The stream route is not in the OpenAPI schema: its query is fuzzed here."""
+    session = live.create(seed=30)
+    keys = st.sampled_from(["token", "format", "positions", "pace", "resume", "other"])
+
+    @settings(max_examples=60, deadline=None, database=None, derandomize=True)
+    @given(query=st.dictionaries(keys, QUERY_VALUE, max_size=5), keep_token=st.booleans())
+    def run(query: dict[str, str], keep_token: bool) -> None:
+        if keep_token:
+            query["token"] = session["token"]
+        url = f"{live.ws_url}{session['stream']}?{urlencode(query)}"
+        with connect(url, open_timeout=10) as ws:
+            try:
+                for _ in range(3):
+                    ws.recv(timeout=10)
+            except ConnectionClosed as closed:
+                assert closed.rcvd is not None and closed.rcvd.code in WS_CLOSE_CODES, closed
+
+    run()
