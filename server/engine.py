@@ -25,7 +25,7 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.guidance import Controller
 from tedi_core.primer import Primer
-from tedi_core.sampler import Precision, RollingSampler, Stream
+from tedi_core.sampler import Precision, RollingSampler, StepOutput, Stream
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session
@@ -160,32 +160,127 @@ class Engine:
             changed: list[Session] = []
             for s, group in groups.items():
                 for i in range(0, len(group), self.max_batch):
-                    batch = group[i : i + self.max_batch]
-                    started = time.perf_counter()
-                    outputs = self.samplers[s].step([x.stream for x in batch])
-                    self.metrics.step_seconds.observe(time.perf_counter() - started)
-                    self.metrics.batch_size.observe(len(batch))
-                    done = [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
-                    if not done:
-                        continue
-                    frames, origins = decode_frames(
-                        self.model,
-                        torch.stack([o.frames for _, o in done]),
-                        torch.stack([x.origin for x, _ in done]),
-                        [x.next_seq for x, _ in done],
-                        [x.fps for x, _ in done],
-                        [x.foot_lock for x, _ in done],
-                        [x.guide_spans() for x, _ in done],
-                    )
-                    for (session, _), new, origin in zip(done, frames, origins, strict=True):
-                        session.append(new, origin)
-                        changed.append(session)
-                    count = sum(len(f) for f in frames)
-                    self.frames_total += count
-                    self.metrics.frames.inc(count)
+                    done = self._step_isolated(s, group[i : i + self.max_batch])
+                    changed += self._decode_isolated(done)
             self.ticks += 1
-        loop = self._loop
-        if loop is not None and changed:
-            for session in changed:
-                loop.call_soon_threadsafe(session.notify)
+        self._notify(changed)
         return True
+
+    # -- isolation: one failing stream must not stop the others -----------------------------
+    def _step_isolated(self, s: int, batch: list[Session]) -> list[tuple[Session, StepOutput]]:
+        """Step `batch` as one forward pass; if that raises, put every stream back as it was
+        and step each alone, so a stream that keeps failing costs the others one retry.
+
+        A session failing alone MAX_FAILURES times in a row is closed (Session.error)."""
+        sampler = self.samplers[s]
+        saved = [_save(x.stream) for x in batch]
+        started = time.perf_counter()
+        try:
+            outputs = sampler.step([x.stream for x in batch])
+        except Exception:
+            log.exception("engine step of %d sessions failed; stepping them one by one", len(batch))
+            self.metrics.engine_errors.inc()
+            for x, state in zip(batch, saved, strict=True):
+                _restore(x.stream, state)
+            return [pair for x in batch if (pair := self._step_alone(sampler, x)) is not None]
+        self.metrics.step_seconds.observe(time.perf_counter() - started)
+        self.metrics.batch_size.observe(len(batch))
+        for x in batch:
+            x.failures = 0
+        return [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
+
+    def _step_alone(self, sampler: RollingSampler, x: Session) -> tuple[Session, StepOutput] | None:
+        saved = _save(x.stream)
+        try:
+            out = sampler.step([x.stream])[0]
+        except Exception as err:
+            _restore(x.stream, saved)
+            x.failures += 1
+            log.warning("session %s: step failed (%d in a row): %s", x.id, x.failures, err)
+            if x.failures >= MAX_FAILURES:
+                self._fail(x, f"{type(err).__name__}: {err}")
+            return None
+        x.failures = 0
+        return (x, out) if out.emitted else None
+
+    def _decode_isolated(self, done: list[tuple[Session, StepOutput]]) -> list[Session]:
+        """Decode the popped frames of every session together, else one by one; a session
+        whose frames cannot be decoded is closed (its frames are gone: a gap otherwise)."""
+        if not done:
+            return []
+        try:
+            return self._decode(done)
+        except Exception:
+            log.exception("decoding %d sessions failed; decoding them one by one", len(done))
+            self.metrics.engine_errors.inc()
+        changed = []
+        for pair in done:
+            try:
+                changed += self._decode([pair])
+            except Exception as err:
+                self._fail(pair[0], f"{type(err).__name__}: {err}")
+        return changed
+
+    def _decode(self, done: list[tuple[Session, StepOutput]]) -> list[Session]:
+        frames, origins = decode_frames(
+            self.model,
+            torch.stack([o.frames for _, o in done]),
+            torch.stack([x.origin for x, _ in done]),
+            [x.next_seq for x, _ in done],
+            [x.fps for x, _ in done],
+            [x.foot_lock for x, _ in done],
+            [x.guide_spans() for x, _ in done],
+        )
+        for (session, _), new, origin in zip(done, frames, origins, strict=True):
+            session.append(new, origin)
+        count = sum(len(f) for f in frames)
+        self.frames_total += count
+        self.metrics.frames.inc(count)
+        return [session for session, _ in done]
+
+    def _fail(self, session: Session, reason: str) -> None:
+        """Give up on `session`: closed, out of the engine, its clients told (stream.py: 1011)."""
+        log.error("session %s closed by an engine failure: %s", session.id, reason)
+        self.metrics.engine_errors.inc()
+        session.error = reason
+        self.remove(session.id)
+        self._notify([session])
+
+    def _notify(self, sessions: list[Session]) -> None:
+        loop = self._loop
+        if loop is not None:
+            for session in sessions:
+                loop.call_soon_threadsafe(session.notify)
+
+
+MAX_FAILURES = 3  # a session whose step fails alone this many times in a row is closed
+
+
+def _save(stream: Stream) -> tuple[Any, ...]:
+    """What RollingSampler.step changes on a stream (it replaces tensors, never edits the old)."""
+    return (
+        stream.buffer,
+        stream.levels,
+        stream.generator.get_state(),
+        stream.head,
+        stream.pin_values,
+        stream.pin_mask,
+        stream.pin_strict,
+        dict(stream.pending),
+        stream.recent,
+    )
+
+
+def _restore(stream: Stream, saved: tuple[Any, ...]) -> None:
+    (
+        stream.buffer,
+        stream.levels,
+        generator_state,
+        stream.head,
+        stream.pin_values,
+        stream.pin_mask,
+        stream.pin_strict,
+        stream.pending,
+        stream.recent,
+    ) = saved
+    stream.generator.set_state(generator_state)

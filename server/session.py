@@ -94,6 +94,8 @@ class Session:
         self.created = time.time()
         self.last_active = time.monotonic()
         self.closed = False
+        self.error: str | None = None  # why the engine gave up on this session (closed too)
+        self.failures = 0  # consecutive steps of this session that raised on their own
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
         self._changed = asyncio.Event()
 

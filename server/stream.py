@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from tedi_server.app import ServerState
 
 CLOSE_GOING_AWAY = 1001  # the session was deleted or expired (uvicorn sends 1012 at shutdown)
+CLOSE_ENGINE_FAILURE = 1011  # the engine failed on this session (Session.error) and closed it
 CLOSE_MOVED = 1012  # the session moved to another replica (drain.py): reconnect with resume
 CLOSE_TOO_SLOW = 4008  # the client fell further behind than TEDI_MAX_LAG_S; resume to go on
 CLOSE_UNAUTHORIZED = 4401  # no token
@@ -141,6 +142,9 @@ async def _send_frames(
             if session.closed and session.id in state.moved:
                 why = f"session moved to another replica: reconnect with resume={cursor - 1}"
                 await ws.close(CLOSE_MOVED, why)
+                return
+            if session.closed and session.error is not None:
+                await ws.close(CLOSE_ENGINE_FAILURE, f"engine failure: {session.error}"[:120])
                 return
             if session.closed:
                 await ws.close(CLOSE_GOING_AWAY, "session closed")

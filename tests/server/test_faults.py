@@ -137,11 +137,6 @@ def test_an_engine_step_that_raises_once_costs_no_frame(
     assert "tedi_engine_errors_total 1.0" in faulty.http.get("/metrics").text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine.py retries a failing batch forever, stalling every session; it must isolate "
-    "the failing stream and close its session (docs/reliability.md, 'Engine faults')",
-)
 def test_a_session_whose_step_always_fails_is_closed_and_the_others_continue(
     faulty: LiveServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
