@@ -21,6 +21,7 @@ COLUMNS = (  # key, header, format
     ("variance_ratio_min", "Var min", ".2f"),
     ("variance_ratio_last_minute", "Var last min", ".2f"),
     ("diverge_s", "Diverge s", ".1f"),
+    ("divergence_last_minute", "Seed distance", ".2f"),
 )
 
 DEFINITIONS = """\
@@ -64,8 +65,9 @@ read against.
   real median; the bar is 0.5.
 - **Diverge s**: streams of every seed start from the same primer; the divergence curve is the
   mean distance between their heading-aligned root-relative poses frame by frame. The figure is
-  the first time it reaches half the reference's mean distance between two random poses (inf:
-  never).
+  the first time it reaches half the reference's mean distance between two random poses
+  (never: not within the run); **Seed distance** is that distance over the last minute, as a
+  fraction of the reference's (1: as far apart as two random real poses).
 - **Guides**: joint error is the mean root-relative joint distance to the guide clip over the
   frames it covers; PJ into guide is the largest jerk in the 10 frames before its first frame.
   **Trajectory**: mean and largest distance between the requested and the generated root path.

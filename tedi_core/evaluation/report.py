@@ -101,7 +101,7 @@ def run_report(
     rows = {"real (held-out files)": scores.score(held_out, ref)}
     for run in runs:
         row = scores.score(run.motions, ref, seams)
-        row["diverge_s"] = _diverge_seconds(run.motions, ref, fps)
+        row.update(_divergence(run.motions, ref, fps))
         row["generation_s"] = run.seconds
         rows[run.method.name] = row
         log.info("%s: generated in %.0f s, scored", run.method.name, run.seconds)
@@ -187,11 +187,17 @@ def _rolling(
     return model.normalizer.denormalize(torch.cat(out, dim=1)[:, :frames])
 
 
-def _diverge_seconds(motions: Sequence[Motion], ref: scores.Reference, fps: float) -> float:
-    """First time the seeds' mean pose distance reaches half the reference's pose spread."""
-    curve = scores.divergence_curve(motions)
-    above = (curve >= 0.5 * ref.pose_spread).nonzero()
-    return round(float(above[0, 0]) / fps, 2) if above.numel() else float("inf")
+def _divergence(motions: Sequence[Motion], ref: scores.Reference, fps: float) -> dict[str, float]:
+    """When the seeds' mean pose distance first reaches half the reference's pose spread, and
+    that distance (as a fraction of the spread) 10 s in and over the last minute."""
+    curve = scores.divergence_curve(motions) / ref.pose_spread
+    above = (curve >= 0.5).nonzero()
+    minute = round(60 * fps)
+    return {
+        "diverge_s": round(float(above[0, 0]) / fps, 2) if above.numel() else float("inf"),
+        "divergence_10s": float(curve[: round(10 * fps)].mean()),
+        "divergence_last_minute": float(curve[-minute:].mean()),
+    }
 
 
 def _filmstrip(run: Run, figures: Path) -> None:
