@@ -590,8 +590,10 @@ def _in_seq(message: str, session: Session) -> str:
 async def _new_stream(
     engine: Engine, seed: int, s: int, primer: Primer | None
 ) -> tuple[Stream, Controller]:
+    # On the loop: a start allocates one buffer and pins at most K primer frames (about a
+    # millisecond); a worker thread would cost more in GIL hand-offs while the engine runs.
     try:
-        return await asyncio.to_thread(engine.new_stream, seed, s, primer)
+        return engine.new_stream(seed, s, primer)
     except ValueError as err:  # a primer the sampler cannot start from
         raise ApiError(422, f"primer refused: {err}") from err
 
