@@ -25,7 +25,7 @@ x-replica: &replica
 
 x-replica-env: &replica-env
   TEDI_ADMIN_KEY: ${TEDI_ADMIN_KEY:?set TEDI_ADMIN_KEY, the same for every replica}
-  TEDI_MAX_SESSIONS: ${TEDI_MAX_SESSIONS:-16}
+  TEDI_MAX_SESSIONS: ${TEDI_MAX_SESSIONS:-8}
   TEDI_THREADS: ${TEDI_THREADS:-1}
   TEDI_DEVICE: ${TEDI_DEVICE:-auto}
 
