@@ -217,6 +217,7 @@ def bench_server(
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
+        "precision": Settings().precision,
         "frames_per_step": frames_per_step,
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
@@ -259,13 +260,15 @@ def _measure(
     float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
 ]:
     idle_rss = rss_mb(pid)
-    device = Settings().device  # TEDI_DEVICE, as the server resolved it from the same variable
+    settings = Settings()  # TEDI_DEVICE and TEDI_PRECISION, as the server read them
+    device = settings.device
     log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB); raw sampler, {sessions} streams")
     import torch  # the raw phase runs here, with the server's thread count
 
     torch.set_num_threads(threads)
     model = load_model(checkpoint, device=device)
-    raw = bench_sampler(model, [sessions], [s], steps=30)[0].frames_per_s_total
+    raw = bench_sampler(model, [sessions], [s], steps=30, precision=settings.precision)
+    raw_fps = raw[0].frames_per_s_total
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
@@ -274,7 +277,7 @@ def _measure(
     log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
     fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
-    return raw, realtime, fast, cpu, (idle_rss, peak.peak)
+    return raw_fps, realtime, fast, cpu, (idle_rss, peak.peak)
 
 
 def _wait_healthy(url: str, server: subprocess.Popen[bytes], errlog: IO[bytes]) -> None:

@@ -17,8 +17,10 @@ COLUMNS = (  # key, header, format
     ("pj", "PJ seams", ".0f"),
     ("auj", "AUJ seams", ".0f"),
     ("speed_ratio_min", "Speed min", ".2f"),
+    ("speed_ratio_worst_minute", "Speed worst min", ".2f"),
     ("speed_ratio_last_minute", "Speed last min", ".2f"),
     ("variance_ratio_min", "Var min", ".2f"),
+    ("variance_ratio_worst_minute", "Var worst min", ".2f"),
     ("variance_ratio_last_minute", "Var last min", ".2f"),
     ("diverge_s", "Diverge s", ".1f"),
     ("divergence_last_minute", "Seed distance", ".2f"),
@@ -61,8 +63,10 @@ read against.
   (the paper's windowed variance, with the static joints above the root left out and the root's
   own travel removed, so a frozen character reads as frozen however it glides), each divided
   by the real data's median clip value and averaged over seeds. *min* is the lowest window over
-  the whole generation, *last min* the mean of the last 60 s. A frozen pose reads 0; 1 is the
-  real median; the bar is 0.5.
+  the whole generation, *worst min* the lowest mean over a whole minute (a pause is not a
+  collapse, a minute of stillness is: real clips have still windows too, hence the real row's
+  window minimum of about 0), *last min* the mean of the last 60 s. A frozen pose reads 0; 1
+  is the real median; the bar is 0.5, read on the worst minute.
 - **Diverge s**: streams of every seed start from the same primer; the divergence curve is the
   mean distance between their heading-aligned root-relative poses frame by frame. The figure is
   the first time it reaches half the reference's mean distance between two random poses
@@ -168,11 +172,12 @@ def _verdicts(rows: dict[str, dict[str, Any]]) -> list[str]:
     for name, row in rows.items():
         if name.startswith("real"):
             continue
+        worst = min(row["speed_ratio_worst_minute"], row["variance_ratio_worst_minute"])
         low = min(row["speed_ratio_min"], row["variance_ratio_min"])
-        verdict = "stays above" if low >= 0.5 else "falls below"
+        verdict = "stays above" if worst >= 0.5 else "falls below"
         out.append(
-            f"- {name}: lowest collapse ratio {low:.2f}: it {verdict} half the real line over "
-            "the whole generation."
+            f"- {name}: worst minute {worst:.2f} of the real line (lowest 2-s window {low:.2f}): "
+            f"minute by minute it {verdict} half the real line over the whole generation."
         )
     return out
 

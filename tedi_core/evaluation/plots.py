@@ -29,7 +29,7 @@ def _pyplot():  # type: ignore[no-untyped-def]
 def collapse_plot(runs: Sequence[Run], ref: scores.Reference, path: Path) -> None:
     """Speed and window-variance ratios over time (mean over seeds), reference line at 1."""
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
     for run in runs:
         speed, variance = scores.collapse_ratios(run.motions, ref)
         for ax, curve in zip(axes, (speed, variance), strict=True):
@@ -40,10 +40,10 @@ def collapse_plot(runs: Sequence[Run], ref: scores.Reference, path: Path) -> Non
         ax.axhline(0.5, color="tab:red", lw=0.8, ls=":")
         ax.set_ylabel(f"{what} / real median")
         ax.set_yscale("log")
-    axes[0].legend(fontsize=7, loc="lower left")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=7)
     axes[1].set_xlabel("minutes into the stream")
     fig.suptitle("Collapse curves (60-frame windows, mean of seeds); dotted: half the real median")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=90)
     plt.close(fig)
 

@@ -132,6 +132,15 @@ def run_report(
         },
         "filmstrips": [f"figures/eval-filmstrip-{m.slug}.png" for m in METHODS],
         "control": _control(tedi, data, primer),
+        "collapse_curves": {  # per 60-frame window, mean of seeds, ratio to the real line
+            run.method.name: {
+                name: [round(float(v), 4) for v in curve]
+                for name, curve in zip(
+                    ("speed", "variance"), scores.collapse_ratios(run.motions, ref), strict=True
+                )
+            }
+            for run in runs
+        },
         "wall_seconds": round(time.monotonic() - started),
         "threads": torch.get_num_threads(),
     }

@@ -192,7 +192,8 @@ def score(
 
     Collapse figures are ratios to the reference's lines on the mean curve of the motions
     (seeds of equal length; clips of different lengths are read window by window, and have no
-    last minute): `*_min` is the lowest window, `*_last_minute` the mean of the last 60 s.
+    last minute): `*_min` is the lowest window, `*_last_minute` the mean of the last 60 s,
+    `*_worst_minute` the lowest mean over a whole minute.
     """
     kin = ref.kinetic.normalise(_features(motions, ref.window, kinetic_features))
     geo = ref.geometric.normalise(_features(motions, ref.window, geometric_features))
@@ -213,14 +214,25 @@ def score(
         "jerk_p95": float(torch.quantile(jerks, 0.95)),
         "speed_ratio_min": float(speed.min()),
         "speed_ratio_last_minute": float(speed[-per_minute:].mean()) if equal else math.nan,
+        "speed_ratio_worst_minute": _worst_minute(speed, per_minute) if equal else math.nan,
         "variance_ratio_min": float(variance.min()),
         "variance_ratio_last_minute": float(variance[-per_minute:].mean()) if equal else math.nan,
+        "variance_ratio_worst_minute": _worst_minute(variance, per_minute) if equal else math.nan,
     }
     if transitions:
         seams = [transition_jerk(m, transitions, ref.jerk_mean) for m in motions]
         row["pj"] = statistics.fmean(s["pj"] for s in seams)
         row["auj"] = statistics.fmean(s["auj"] for s in seams)
     return row
+
+
+def _worst_minute(curve: Tensor, per_minute: int) -> float:
+    """The lowest mean of the curve over whole minutes (a pause is not a collapse; a minute
+    of stillness is)."""
+    n = (curve.numel() // per_minute) * per_minute
+    if n == 0:
+        return float(curve.mean())
+    return float(curve[:n].reshape(-1, per_minute).mean(dim=1).min())
 
 
 def collapse_ratios(motions: Sequence[Motion], ref: Reference) -> tuple[Tensor, Tensor]:
