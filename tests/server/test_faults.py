@@ -150,9 +150,9 @@ def test_a_session_whose_step_always_fails_is_closed_and_the_others_continue(
             raise RuntimeError("injected fault in one stream")
         return real(self, streams)
 
-    monkeypatch.setattr(RollingSampler, "step", failing)
     with connect(faulty.stream_url(bad)) as ws:
-        hello(ws)
+        hello(ws)  # watching first: the session is closed within a few ticks once it fails
+        monkeypatch.setattr(RollingSampler, "step", failing)
         with pytest.raises(ConnectionClosed) as closed:
             while True:
                 ws.recv(timeout=5)
