@@ -20,16 +20,12 @@ from __future__ import annotations
 
 import asyncio
 import os
-import socket
 import statistics
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import httpx
 import numpy as np
@@ -38,6 +34,7 @@ from websockets.asyncio.client import connect
 from tedi_core.bench.sampler import bench_sampler
 from tedi_core.checkpoint import load_model
 from tedi_server.frames import decode_message
+from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings
 
 TARGETS = {  # at 8 sessions on the 2-core CPU (issue 5)
@@ -53,12 +50,6 @@ class ClientLog:
     arrivals: list[float] = field(default_factory=list)
     seqs: list[int] = field(default_factory=list)
     error: str | None = None
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def rss_mb(pid: int) -> float | None:
@@ -163,34 +154,19 @@ def bench_server(
 ) -> dict[str, Any]:
     if sessions < 1 or seconds <= 0:
         raise ValueError("--sessions and --seconds must be positive")
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "TEDI_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
-    if checkpoint is not None:
-        env["TEDI_MODEL"] = checkpoint
-    env.setdefault("TEDI_MAX_SESSIONS", str(max(64, 2 * sessions)))
-    cmd = [sys.executable, "-m", "tedi_server.cli", "--port", str(port), "--log-level", "warning"]
-    with tempfile.TemporaryFile() as errlog:
-        server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=errlog)
-        try:
-            _wait_healthy(url, server, errlog)
-            raw, realtime, fast, cpu, rss = _measure(
-                url,
-                server.pid,
-                sessions,
-                seconds,
-                fast_seconds,
-                checkpoint,
-                threads,
-                log,
-                frames_per_step,
-            )
-        finally:
-            server.terminate()
-            try:
-                server.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                server.kill()
+    env = {"TEDI_MAX_SESSIONS": os.environ.get("TEDI_MAX_SESSIONS", str(max(64, 2 * sessions)))}
+    with ServerProcess(checkpoint, threads, env) as server:
+        raw, realtime, fast, cpu, rss = _measure(
+            server.url,
+            server.pid,
+            sessions,
+            seconds,
+            fast_seconds,
+            checkpoint,
+            threads,
+            log,
+            frames_per_step,
+        )
     errors = [x.error for x in realtime + fast if x.error]
     if errors:
         raise RuntimeError(f"{len(errors)} clients failed, first: {errors[0]}")
@@ -278,19 +254,3 @@ def _measure(
     fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
     return raw_fps, realtime, fast, cpu, (idle_rss, peak.peak)
-
-
-def _wait_healthy(url: str, server: subprocess.Popen[bytes], errlog: IO[bytes]) -> None:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if server.poll() is not None:
-            errlog.seek(0)
-            err = errlog.read().decode(errors="replace")
-            raise RuntimeError(f"the server exited with {server.returncode}: {err[-2000:]}")
-        try:
-            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError("the server did not answer /healthz within 120 s")

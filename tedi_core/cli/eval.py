@@ -102,7 +102,7 @@ def _metrics(args: argparse.Namespace) -> int:
         for key in ("joint_error", "pj_into_guide"):
             row[f"guide_{name}_{key}"] = sum(e[key] for e in errors) / len(errors)
     if args.json:
-        print(json.dumps({"metrics": row, "reference": _reference(ref)}, indent=2))
+        print(json.dumps({"metrics": row, "reference": ref.lines()}, indent=2))
     else:
         width = max(len(k) for k in row)
         for key, value in row.items():
@@ -136,14 +136,3 @@ def _guide(spec: str, fps: float) -> tuple[Motion, int]:
     if not sep or not frame.strip().isdigit():
         raise ValueError(f"--guide must be CLIP.bvh@FRAME, got {spec!r}")
     return Motion.from_bvh(read_bvh(path)).resample(fps), int(frame)
-
-
-def _reference(ref: scores.Reference) -> dict[str, float]:
-    return {
-        "joint_speed": ref.joint_speed,
-        "window_variance": ref.window_variance,
-        "jerk_mean": ref.jerk_mean,
-        "jerk_p95": ref.jerk_p95,
-        "foot_skate": ref.foot_skate,
-        "pose_spread": ref.pose_spread,
-    }

@@ -226,12 +226,7 @@ def _reference_summary(ref: scores.Reference, train: int, held_out: int) -> dict
     return {
         "training_clips": train,
         "held_out_clips": held_out,
-        "joint_speed": ref.joint_speed,
-        "window_variance": ref.window_variance,
-        "jerk_mean": ref.jerk_mean,
-        "jerk_p95": ref.jerk_p95,
-        "foot_skate": ref.foot_skate,
-        "pose_spread": ref.pose_spread,
+        **ref.lines(),
         "feature_window_frames": ref.window,
     }
 

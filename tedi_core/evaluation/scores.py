@@ -101,6 +101,18 @@ class Reference:
         )
 
 
+    def lines(self) -> dict[str, float]:
+        """The reference's lines and spreads as plain numbers (reports, JSON)."""
+        return {
+            "joint_speed": self.joint_speed,
+            "window_variance": self.window_variance,
+            "jerk_mean": self.jerk_mean,
+            "jerk_p95": self.jerk_p95,
+            "foot_skate": self.foot_skate,
+            "pose_spread": self.pose_spread,
+        }
+
+
 def frechet_distance(a: Tensor, b: Tensor) -> float:
     """Frechet distance between Gaussians fitted to the rows of a (Na, D) and b (Nb, D).
 

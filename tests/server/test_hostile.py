@@ -20,7 +20,7 @@ import httpx
 import pytest
 
 from tedi_core.bvh import format_bvh
-from tedi_server.soak import ServerProcess
+from tedi_server.process import ServerProcess
 from tests.server.probes import HealthProbe, Watcher
 from tests.server.test_soak import tiny_checkpoint
 from tests.synthetic import synthetic_clip

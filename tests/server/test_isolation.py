@@ -15,7 +15,7 @@ from websockets.sync.client import connect
 
 from tedi_server import app as app_module
 from tedi_server.origins import OriginPolicy
-from tedi_server.soak import ServerProcess
+from tedi_server.process import ServerProcess
 from tests.server.conftest import LiveServer, make_server
 from tests.server.test_api import error, guide_bvh
 from tests.server.test_soak import tiny_checkpoint

@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -31,6 +30,7 @@ from websockets.sync.client import connect
 from tedi_core.checkpoint import model_payload, save_checkpoint
 from tedi_server.cli import drain_main
 from tedi_server.frames import decode_message
+from tedi_server.process import free_port
 from tests.server.conftest import tiny_model
 
 pytestmark = pytest.mark.nginx
@@ -39,12 +39,6 @@ CONF = Path(__file__).resolve().parents[2] / "docker" / "nginx.conf"
 NGINX = shutil.which("nginx", path=f"{os.environ.get('PATH', '')}:/usr/sbin:/sbin")
 KEY = "test-admin-key-0123456789"
 TAGS = ("a", "b")
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def wait_for(url: str, proc: subprocess.Popen[bytes], log: Path) -> None:
