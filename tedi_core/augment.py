@@ -62,12 +62,17 @@ def augment_batch(
     top_joints: list[int],
     turn_angles: bool,
     generator: torch.Generator | None = None,
+    flip: Tensor | None = None,
 ) -> Tensor:
-    """(B, K, C) -> (B, K, C): each sample mirrored with probability 1/2 and turned at random."""
+    """(B, K, C) -> (B, K, C): each sample mirrored with probability 1/2 and turned at random.
+
+    `flip` (B,) bool, optional: which samples to mirror, instead of drawing them (so that a
+    caller can mirror their labels too)."""
     out = features
     b = features.shape[0]
     if mirror is not None:
-        flip = torch.rand(b, generator=generator) < 0.5
+        if flip is None:
+            flip = torch.rand(b, generator=generator) < 0.5
         out = torch.where(flip.to(features.device)[:, None, None], mirror(features), features)
     if turn_angles:
         angles = torch.rand(b, generator=generator, dtype=torch.float64) * 2 * torch.pi

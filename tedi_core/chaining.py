@@ -62,7 +62,8 @@ class ClipChainer:
             raise ValueError(f"a chained window needs at least 2 frames, got {window}")
         if not 0 <= blend < window:
             raise ValueError(f"blend must lie in [0, window), got {blend}")
-        self.clips = [c for c in clips if c.shape[0] >= 1]
+        self.ids = [i for i, c in enumerate(clips) if c.shape[0] >= 1]  # into `clips`
+        self.clips = [clips[i] for i in self.ids]
         if len(self.clips) < 2:
             raise ValueError("chaining needs at least two clips")
         self.window = window
@@ -92,6 +93,11 @@ class ClipChainer:
 
     def sample(self, generator: torch.Generator) -> Tensor:
         """(K, C) one chained window: A's last a frames, then B's first K - a, 1 <= a < K."""
+        return self.draw(generator)[0]
+
+    def draw(self, generator: torch.Generator) -> tuple[Tensor, int, int, int]:
+        """(window, A, B, a): a chained window as sample() gives it, with the indices of its two
+        clips in the `clips` given to the chainer and the number a of A's frames in it."""
         k = self.window
         while True:
             ia, ib = torch.randint(0, len(self.clips), (2,), generator=generator).tolist()
@@ -100,7 +106,7 @@ class ClipChainer:
             if ia != ib and lo <= hi:
                 break
         a = int(torch.randint(lo, hi + 1, (), generator=generator))
-        return self.join(a_clip[-a:], b_clip[: k - a])
+        return self.join(a_clip[-a:], b_clip[: k - a]), self.ids[ia], self.ids[ib], a
 
     def join(self, tail: Tensor, head: Tensor) -> Tensor:
         """(Na + Nb, C): `tail` then `head` turned to its heading and eased from its last pose."""

@@ -8,6 +8,9 @@ A config file is TOML with up to three tables, each optional, each field optiona
 
 The unet's `channels` and `num_levels` are not set by hand: they follow from the data's feature
 layout and the window (T = K, the paper's entanglement of diffusion time and motion time).
+Likewise `[model] conditioned = true` asks for action and style conditioning, and the names
+(ModelConfig.vocabulary, and the unet's num_actions and num_styles) come from the training
+clips' labels (labels.py).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from tedi_core.denoiser import TARGETS, Target
+from tedi_core.labels import Vocabulary
 from tedi_core.unet import UnetConfig
 
 LossKind = Literal["l1", "l2"]
@@ -32,6 +36,7 @@ class ModelConfig:
     unet: UnetConfig = field(default_factory=UnetConfig)
     target: Target = "skip"  # what the network outputs: "x0" (paper), "skip" or "v" (denoiser.py)
     skip_power: float = 100.0  # with target "skip": x0 = abar**skip_power * x + F
+    vocabulary: Vocabulary = field(default_factory=Vocabulary)  # labels known; empty: none
 
     def __post_init__(self) -> None:
         if self.window < 8:
@@ -43,6 +48,15 @@ class ModelConfig:
                 raise ValueError(f"window {self.window} is not a multiple of frames_per_step {s}")
         if self.target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if (self.unet.num_actions, self.unet.num_styles) != (
+            len(self.vocabulary.actions),
+            len(self.vocabulary.styles),
+        ):
+            raise ValueError(
+                f"unet.num_actions/num_styles ({self.unet.num_actions}, {self.unet.num_styles}) "
+                f"must match the vocabulary's {len(self.vocabulary.actions)} actions and "
+                f"{len(self.vocabulary.styles)} styles"
+            )
         if self.unet.num_levels != self.window:
             raise ValueError(f"unet.num_levels ({self.unet.num_levels}) must equal window")
         if self.window % self.unet.frames_multiple:
@@ -59,6 +73,7 @@ class ModelConfig:
             "unet": self.unet.to_dict(),
             "target": self.target,
             "skip_power": self.skip_power,
+            "vocabulary": self.vocabulary.to_dict(),
         }
 
     @classmethod
@@ -70,6 +85,7 @@ class ModelConfig:
             unet=UnetConfig.from_dict(data["unet"]),
             target=data.get("target", "x0"),
             skip_power=float(data.get("skip_power", 100.0)),
+            vocabulary=Vocabulary.from_dict(data.get("vocabulary")),
         )
 
 
@@ -92,6 +108,8 @@ class TrainConfig:
     w_fk: float = 0.1  # weight of the forward-kinematics joint-position loss
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
+    label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample
+    init: str = ""  # warm start from this model.pt (same network; new label tables start at 0)
     chain_blend: int = 8  # frames over which a chained window eases from one pose to the next
     still_speed: float = 0.07  # sizes/s of mean root-relative joint speed: slower is "still"
     trim_still: bool = False  # trim the still ends of training clips (see chaining.py)
@@ -113,6 +131,8 @@ class TrainConfig:
             raise ValueError(f"p_random must be in [0, 1], got {self.p_random}")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("steps and batch_size must be positive")
+        if not 0.0 <= self.label_dropout <= 1 / 3:
+            raise ValueError(f"label_dropout must lie in [0, 1/3], got {self.label_dropout}")
         if not 0.0 <= self.chain <= 1.0:
             raise ValueError(f"chain must be in [0, 1], got {self.chain}")
         if self.still_speed < 0 or self.trim_keep < 0:
@@ -128,8 +148,11 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def read_config(path: str | Path | None, channels: int) -> tuple[ModelConfig, TrainConfig]:
-    """Model and training configs from a TOML file (or defaults), for data with `channels`."""
+def read_config(
+    path: str | Path | None, channels: int, vocabulary: Vocabulary | None = None
+) -> tuple[ModelConfig, TrainConfig]:
+    """Model and training configs from a TOML file (or defaults), for data with `channels`
+    and, where the file asks for `conditioned = true`, the labels in `vocabulary`."""
     data: dict[str, Any] = {}
     if path is not None:
         with open(path, "rb") as fh:
@@ -139,7 +162,16 @@ def read_config(path: str | Path | None, channels: int) -> tuple[ModelConfig, Tr
             raise ValueError(f"{path}: unknown config tables {sorted(unknown)}")
     model = dict(data.get("model", {}))
     window = int(model.get("window", ModelConfig.window))
-    unet = _build(UnetConfig, {**data.get("unet", {}), "channels": channels, "num_levels": window})
+    sizes = {"channels": channels, "num_levels": window}
+    if model.pop("conditioned", False):
+        if not vocabulary:
+            raise ValueError(
+                "the config asks for a conditioned model, but the data has no action or style "
+                "labels (MANIFEST.csv with content/style columns, or a .json beside each clip)"
+            )
+        model["vocabulary"] = vocabulary
+        sizes |= {"num_actions": len(vocabulary.actions), "num_styles": len(vocabulary.styles)}
+    unet = _build(UnetConfig, {**data.get("unet", {}), **sizes})
     model_cfg = _build(ModelConfig, {**model, "unet": unet})
     return model_cfg, _build(TrainConfig, dict(data.get("train", {})))
 

@@ -55,9 +55,21 @@ class Denoiser:
             self.skip = abar.pow(skip_power).float()
             self.out = torch.ones_like(self.skip)
 
-    def __call__(self, x: Tensor, levels: Tensor, cond: LevelConditioning | None = None) -> Tensor:
-        """x (B, C, K) at levels (B or 1, K) -> x0 estimate (B, C, K); `cond` caches levels."""
-        out = self.network(x, cond=cond) if cond is not None else self.network(x, levels)
+    def __call__(
+        self,
+        x: Tensor,
+        levels: Tensor,
+        cond: LevelConditioning | None = None,
+        labels: Tensor | None = None,
+    ) -> Tensor:
+        """x (B, C, K) at levels (B or 1, K) -> x0 estimate (B, C, K); `cond` caches levels (and
+        labels); `labels` (B or 1, 2, K) are a conditioned network's per-frame label ids."""
+        if cond is not None:
+            out = self.network(x, cond=cond)
+        elif labels is not None:
+            out = self.network(x, levels, labels=labels)
+        else:
+            out = self.network(x, levels)
         if self.target == "x0":
             return out
         c_skip = self.skip.to(x.device)[levels].unsqueeze(1)  # (B or 1, 1, K)

@@ -37,6 +37,26 @@ slower. Its outputs differ from float32 ones in the last bits, and may depend on
 stream shares (the kernels block by batch size), so only float32 keeps a stream bit-identical
 alone and in any batch, and across servers for snapshots.
 
+Labels. With a conditioned model every buffer position carries an action id and a style id
+(Stream.labels (2, K); 0 is "no label", labels.py). A frame gets its labels when it is pushed
+into the buffer, from the stream's label plan: set_labels(stream, ids, frame=n) makes frames from
+n on carry `ids` (and drops any change planned at or after n). By default n is the next frame
+to be pushed (`head + K`), so the change reaches the buffer at its noisiest level and the buffer
+plans the transition over K frames: frames before n - K + 1 are computed exactly as without the
+change (before n - K + 1 - w with output smoothing w, whose lookahead reaches w frames ahead),
+and every frame from n on carries the new labels. A smaller n (down to the next frame
+out, `head`) relabels the buffer's frames from n at once: a quicker change, planned over fewer
+frames.
+
+Classifier-free guidance (Ho & Salimans 2022). A labelled stream with guidance scale w != 1 is
+run twice in the same batched forward pass, with its labels and with none:
+x0 = x0_none + w (x0_labels - x0_none). w = 1 is the plain conditional model (one pass), w = 0
+the unconditioned one (one pass, labels ignored), w > 1 pushes further from "no label" (two
+passes: the stream costs twice the compute). A stream without labels is one unconditioned pass
+whatever w. Default: metadata["sampling"]["guidance"], else 1. The per-frame conditioning of a
+streaming stream depends only on its labels (the staircase is fixed): it is cached per label
+pattern, so a label change costs one embedding per distinct pattern, not one per step.
+
 Starting. A stream never emits a frame the model has not fully denoised:
 - with no primer (cold start), the buffer starts as pure noise at the top level and is
   lowered to the staircase in K/s - 1 warm-up steps, every frame clamped at its
@@ -52,6 +72,7 @@ Starting. A stream never emits a frame the model has not fully denoised:
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -60,11 +81,14 @@ from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.denoiser import Denoiser
+from tedi_core.labels import NULL
 from tedi_core.schedule import NoiseSchedule, staircase
+from tedi_core.unet import LevelConditioning
 
 DEFAULT_MARGIN = 5
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
+CONDITIONING_CACHE = 64  # label patterns whose staircase conditioning is kept (~0.9 MB each)
 
 
 @dataclass
@@ -82,6 +106,11 @@ class Stream:
     # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
     warmup_stride: int = 1  # levels a position moves down per warm-up step (s: the paper's pace)
     recent: Tensor | None = None  # (C, <= smoothing) the last raw popped frames, oldest first
+    labels: Tensor | None = None  # (2, K) long: action and style id of each buffer position
+    label_base: Tensor | None = None  # (2,) long: the labels of frames pushed from now on...
+    label_plan: dict[int, Tensor] = field(default_factory=dict)
+    # ...except from each planned absolute frame (beyond the buffer) on: frame -> (2,) ids
+    guidance: float = 1.0  # classifier-free guidance scale w (conditioned models only)
 
 
 @dataclass(frozen=True)
@@ -89,6 +118,7 @@ class StepOutput:
     frames: Tensor  # (s, C) normalised clean frames popped from the buffer
     first_frame: int  # absolute stream frame of frames[0]
     emitted: bool  # False while warming up or draining the primer (frames are not output)
+    labels: Tensor | None = None  # (2, s) the action and style ids the frames were made with
 
 
 class RollingSampler:
@@ -104,6 +134,7 @@ class RollingSampler:
         hot_from: int | None = None,
         smoothing: int | None = None,
         precision: Precision = "float32",
+        guidance: float | None = None,
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -120,10 +151,14 @@ class RollingSampler:
         self.channels = model.layout.channels
         self.network = model.network.to(self.device)
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
+        self.conditioned = model.config.unet.conditioned
+        self._label_conds: OrderedDict[bytes, LevelConditioning] = OrderedDict()
         self.denoiser = Denoiser(
             self.network, self.schedule, model.config.target, model.config.skip_power
         )
         advised = model.metadata.get("sampling", {})
+        self.guidance = float(advised.get("guidance", 1.0) if guidance is None else guidance)
+        check_guidance(self.guidance)
         self.temperature = float(
             advised.get("temperature", 1.0) if temperature is None else temperature
         )
@@ -145,12 +180,19 @@ class RollingSampler:
 
     # -- starting ---------------------------------------------------------------------------
     def start(
-        self, seed: int, primer: Tensor | None = None, warmup_stride: int | None = None
+        self,
+        seed: int,
+        primer: Tensor | None = None,
+        warmup_stride: int | None = None,
+        labels: Tensor | None = None,
+        guidance: float | None = None,
     ) -> Stream:
         """A new stream; `primer` (L, C) are raw (unnormalised) features of clean frames.
 
         `warmup_stride`: levels per warm-up step, default s (every level visited, as in the
-        paper); at most K - s, which reaches the staircase in one step.
+        paper); at most K - s, which reaches the staircase in one step. `labels` (2,) long:
+        the action and style ids of every frame (conditioned models; default "no label"),
+        `guidance` its classifier-free guidance scale (default the sampler's).
         """
         stride = self.s if warmup_stride is None else warmup_stride
         if not 1 <= stride <= self.k - self.s:
@@ -168,7 +210,12 @@ class RollingSampler:
             pin_strict=torch.zeros(k, dtype=torch.bool, device=self.device),
             warmup_stride=stride,
             recent=torch.zeros(c, 0, device=self.device),
+            labels=torch.zeros(2, k, dtype=torch.long, device=self.device),
+            label_base=torch.zeros(2, dtype=torch.long, device=self.device),
+            guidance=self.guidance if guidance is None else check_guidance(guidance),
         )
+        if labels is not None:
+            self.set_labels(stream, labels, stream.head)
         if primer is not None:
             if primer.ndim != 2 or primer.shape[1] != c or primer.shape[0] < 1:
                 raise ValueError(f"primer must be (L, {c}) features, got {tuple(primer.shape)}")
@@ -219,6 +266,44 @@ class RollingSampler:
         else:
             stream.pending[frame] = (values.to(self.device), m, strict)
 
+    # -- labels -----------------------------------------------------------------------------
+    @torch.inference_mode()
+    def set_labels(self, stream: Stream, labels: Tensor, frame: int | None = None) -> int:
+        """Frames from absolute `frame` on carry `labels` (2,) long (action, style ids); any
+        change planned at or after `frame` is dropped. Default: the next frame to enter the
+        buffer, head + K. Returns that frame: from it on the change is fully in force."""
+        if not self.conditioned:
+            raise ValueError("this model was trained without labels")
+        ids = torch.as_tensor(labels, dtype=torch.long, device=self.device).reshape(2)
+        limits = (self.model.config.unet.num_actions, self.model.config.unet.num_styles)
+        for row, limit in enumerate(limits):
+            if not 0 <= int(ids[row]) <= limit:
+                raise ValueError(f"label id {int(ids[row])} of row {row} is not in [0, {limit}]")
+        top = stream.head + self.k  # the next frame to be pushed
+        n = top if frame is None else int(frame)
+        if n < stream.head:
+            raise ValueError(f"frame {n} has already left the buffer (next out: {stream.head})")
+        assert stream.labels is not None and stream.label_base is not None
+        stream.label_plan = {f: v for f, v in stream.label_plan.items() if f < n}
+        if n < top:
+            stream.labels = stream.labels.clone()
+            stream.labels[:, n - stream.head :] = ids[:, None]
+            stream.label_base = ids.clone()
+        else:
+            stream.label_plan[n] = ids.clone()
+        return n
+
+    def labels_in_force(self, stream: Stream, frame: int) -> Tensor:
+        """(2,) the labels absolute `frame` carries (or will, as planned now)."""
+        assert stream.labels is not None and stream.label_base is not None
+        pos = frame - stream.head
+        if 0 <= pos < self.k:
+            return stream.labels[:, pos].clone()
+        if pos < 0:
+            raise ValueError(f"frame {frame} has already left the buffer")
+        earlier = [f for f in stream.label_plan if f <= frame]
+        return stream.label_plan[max(earlier)].clone() if earlier else stream.label_base.clone()
+
     # -- stepping ---------------------------------------------------------------------------
     @torch.inference_mode()
     def step(self, streams: list[Stream]) -> list[StepOutput]:
@@ -231,7 +316,9 @@ class RollingSampler:
         steady = bool(at_stairs.all())
         # streaming streams share the cached staircase embedding; warm-up ones need their own
         with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
-            if steady:
+            if self.conditioned:
+                x0 = self._guided(x, levels, streams, steady)
+            elif steady:
                 x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
             else:
                 x0 = self.denoiser(x, levels)
@@ -255,6 +342,58 @@ class RollingSampler:
         x_next = torch.where(moving[:, None, :], stepped, x)
         return [self._advance(st, x_next[b], target[b], x0[b]) for b, st in enumerate(streams)]
 
+    def _guided(self, x: Tensor, levels: Tensor, streams: list[Stream], steady: bool) -> Tensor:
+        """x0 (B, C, K) of a conditioned model: labelled rows, then the unlabelled passes that
+        streams with labels and w != 1 (and streams without labels) need, in one forward."""
+        labels = torch.stack([_labels(st) for st in streams])  # (B, 2, K)
+        labelled = labels.flatten(1).ne(NULL).any(dim=1).tolist()
+        scales = [st.guidance for st in streams]
+        rows_c = [b for b, (lab, w) in enumerate(zip(labelled, scales, strict=True)) if lab and w]
+        rows_u = [
+            b for b, (lab, w) in enumerate(zip(labelled, scales, strict=True)) if not lab or w != 1
+        ]
+        rows = rows_c + rows_u
+        row_labels = torch.cat([labels[rows_c], torch.zeros_like(labels[rows_u])])
+        x_rows, levels_rows = x[rows], levels[rows]
+        if steady:
+            cond = self._steady_conditioning(row_labels)
+            out = self.denoiser(x_rows, self.stairs[None], cond=cond)
+        else:
+            out = self.denoiser(x_rows, levels_rows, labels=row_labels)
+        x0 = torch.empty_like(x, dtype=out.dtype)
+        both = set(rows_c) & set(rows_u)
+        for i, b in enumerate(rows_c):
+            x0[b] = out[i]
+        for i, b in enumerate(rows_u, start=len(rows_c)):
+            if b in both:  # classifier-free guidance: from "no label" towards the labels
+                x0[b] = out[i] + scales[b] * (x0[b] - out[i])
+            else:
+                x0[b] = out[i]
+        return x0
+
+    def _steady_conditioning(self, labels: Tensor) -> LevelConditioning:
+        """The staircase conditioning of (R, 2, K) labels, from the per-pattern cache."""
+        conds = []
+        for row in labels:
+            key = row.cpu().numpy().tobytes()
+            cond = self._label_conds.get(key)
+            if cond is None:
+                if not bool(row.any()):
+                    cond = self.steady_cond  # "no label" adds zero: the plain staircase
+                else:
+                    with torch.autocast(self.device.type, enabled=False):
+                        cond = self.network.embed_levels(self.stairs[None], row[None])
+                self._label_conds[key] = cond
+                if len(self._label_conds) > CONDITIONING_CACHE:
+                    self._label_conds.popitem(last=False)
+            else:
+                self._label_conds.move_to_end(key)
+            conds.append(cond)
+        if all(c is conds[0] for c in conds):
+            return conds[0]  # one pattern: broadcast over the batch
+        films = tuple(torch.cat(parts) for parts in zip(*(c.films for c in conds), strict=True))
+        return LevelConditioning(films=films, num_frames=self.k)
+
     def _inpaint(self, x0: Tensor, streams: list[Stream]) -> Tensor:
         """x0 (B, C, K) with every stream's pins written over it, outside the margin."""
         outside = torch.arange(self.k, device=self.device) >= self.margin  # (K,)
@@ -267,6 +406,7 @@ class RollingSampler:
             st.buffer, st.levels = x_next, target
             return StepOutput(x0[:, :0].T, st.head, emitted=False)
         s = self.s
+        popped_labels = None if st.labels is None else st.labels[:, :s].clone()
         popped = self._smoothed(st, x0) if self.smoothing else x0[:, :s].T.clone()  # (s, C)
         if self.smoothing:
             recent = x0[:, :0] if st.recent is None else st.recent
@@ -282,7 +422,25 @@ class RollingSampler:
         for frame in [f for f in st.pending if f - st.head < self.k]:
             values, mask, strict = st.pending.pop(frame)
             self.pin(st, frame, values, mask, strict)
-        return StepOutput(popped, first, emitted=first >= 0)
+        if st.labels is not None:
+            self._push_labels(st)
+        return StepOutput(popped, first, emitted=first >= 0, labels=popped_labels)
+
+    def _push_labels(self, st: Stream) -> None:
+        """Labels of the s positions just pushed, from the plan; changes now inside the buffer
+        become the base for later frames."""
+        assert st.labels is not None and st.label_base is not None
+        s, k = self.s, self.k
+        fresh = st.label_base[:, None].repeat(1, s)  # (2, s)
+        top = st.head + k  # one past the last buffer frame
+        entered = sorted(f for f in st.label_plan if f < top)
+        for f in entered:
+            fresh[:, max(0, f - (top - s)) :] = st.label_plan[f][:, None]
+        if entered:
+            st.label_base = st.label_plan[entered[-1]]
+            for f in entered:
+                del st.label_plan[f]
+        st.labels = torch.cat([st.labels[:, s:], fresh], dim=1)
 
     def _smoothed(self, st: Stream, x0: Tensor) -> Tensor:
         """(s, C) the popped frames, each a Gaussian-weighted mean of its neighbours.
@@ -306,3 +464,19 @@ class RollingSampler:
             exact = st.pin_mask[:, j] & st.pin_strict[j]  # (C,) strictly pinned channels
             out.append(torch.where(exact, x0[:, j], value))
         return torch.stack(out)
+
+
+def _labels(stream: Stream) -> Tensor:
+    if stream.labels is None:
+        raise ValueError("a stream of a conditioned model needs labels (start it with start())")
+    return stream.labels
+
+
+def check_guidance(scale: float) -> float:
+    """`scale` if it is a usable classifier-free guidance scale (finite, 0 to 10)."""
+    if not (math.isfinite(scale) and 0.0 <= scale <= MAX_GUIDANCE):
+        raise ValueError(f"guidance must lie in [0, {MAX_GUIDANCE}], got {scale}")
+    return float(scale)
+
+
+MAX_GUIDANCE = 10.0

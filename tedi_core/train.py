@@ -5,6 +5,16 @@ sample either i.i.d. uniform in [0, T) (probability p, the paper's random schedu
 the inference staircases (s-frame steps for each trained frames-per-step s); noise them with
 q_sample; the network predicts x0; minimise the weighted losses.
 
+A conditioned model (config `conditioned = true`) also gets each frame's action and style ids
+(labels.py): a window's clip labels, or for a chained window A's labels on A's frames and B's on
+B's, so the network learns transitions between labelled actions. Label dropout sets, each with
+probability `label_dropout`, both labels, the action alone or the style alone of a sample to
+"no label", which trains the unconditioned path that classifier-free guidance needs. A mirrored
+sample's labels are mirrored too ("wave-left-hand" <-> "wave-right-hand").
+
+`init` warm-starts from a trained model.pt of the same network (its weights, EMA and
+normaliser; label tables new to the network start at zero, so step 0 samples like it).
+
 Run folder (`out`): `train.csv` (log), `loss.png` (curves), `last.pt` (full state for
 --resume), `model.pt` (the EMA model alone, what sampling loads).
 """
@@ -25,6 +35,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import (
     DataLoader,
+    Dataset,
     DistributedSampler,
     RandomSampler,
     Sampler,
@@ -40,6 +51,7 @@ from tedi_core.dataset import Corpus, WindowDataset
 from tedi_core.denoiser import Denoiser
 from tedi_core.distributed import DistInfo
 from tedi_core.features import FeatureLayout
+from tedi_core.labels import NULL
 from tedi_core.losses import LossTerms, TediLoss
 from tedi_core.normalizer import Normalizer
 from tedi_core.rotations import sixd_to_matrix
@@ -152,9 +164,16 @@ class Trainer:
                 for v in speeds
             ]
             clips = cut
+        vocab = model_cfg.vocabulary
+        self.conditioned = bool(vocab)
+        labels = [vocab.clip_ids(corpus.clips[i].labels) for i in train_ids]  # (2,) per clip
+        self.clip_labels = labels  # of `clips`, what the chainer draws from
         self.train_clips = [c for c in clips if c.shape[0] >= k]
+        self.train_labels = [lab for c, lab in zip(clips, labels, strict=True) if c.shape[0] >= k]
         self.train_speeds = [v for c, v in zip(clips, speeds, strict=False) if c.shape[0] >= k]
-        self.val_clips = [corpus.features[i] for i in val_ids if corpus.features[i].shape[0] >= k]
+        val_ids = [i for i in val_ids if corpus.features[i].shape[0] >= k]
+        self.val_clips = [corpus.features[i] for i in val_ids]
+        self.val_labels = [vocab.clip_ids(corpus.clips[i].labels) for i in val_ids]
         if not self.train_clips:
             raise ValueError(f"no training clip is at least {k} frames long")
         self.chainer = (  # every training clip, short ones too, can lend a tail or a head
@@ -166,7 +185,10 @@ class Trainer:
         self.layout = FeatureLayout.for_skeleton(skel)
         self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
         self.top_joints = [j for j, p in enumerate(skel.parents) if p < 0]
-        self.normalizer = self._fit_normalizer()
+        init = read_checkpoint(train_cfg.init) if train_cfg.init else None
+        self.normalizer = (
+            Normalizer.from_dict(init["normalizer"]) if init else self._fit_normalizer()
+        )
         self.schedule = NoiseSchedule(k).to(device)
         self.loss = TediLoss(
             skel,
@@ -179,6 +201,8 @@ class Trainer:
         )
         torch.manual_seed(train_cfg.seed)
         self.network = Unet1D(model_cfg.unet).to(device)
+        if init is not None:
+            self._warm_start(init)
         self.ema = Ema(self.network, train_cfg.ema_decay)
         self.target = model_cfg.target
         self.optimizer = torch.optim.AdamW(
@@ -187,6 +211,18 @@ class Trainer:
         self.step = 0
         self.generator = torch.Generator().manual_seed(train_cfg.seed * 1000 + dist.rank)
         self.fingerprint = data_fingerprint(corpus, train_cfg.val_fraction)
+
+    def _warm_start(self, init: dict[str, Any]) -> None:
+        """Weights of a trained model of the same network; only label tables may be new."""
+        weights = {k: v.float() for k, v in init["weights"].items()}
+        result = self.network.load_state_dict(weights, strict=False)
+        missing = [k for k in result.missing_keys if not k.startswith("label_embeds.")]
+        if missing or result.unexpected_keys:
+            raise ValueError(
+                f"{self.cfg.init}: not the same network (missing {missing[:3]}, "
+                f"unexpected {result.unexpected_keys[:3]})"
+            )
+        log.info("warm start from %s (step %s)", self.cfg.init, init.get("step"))
 
     def _fit_normalizer(self) -> Normalizer:
         """Statistics of the data as the network sees it: mirrored and turned copies included.
@@ -255,7 +291,8 @@ class Trainer:
         self.save()
         self.dist.check_replicas(self.network, self.files.out)
 
-    def _train_step(self, trained: nn.Module, x0: Tensor) -> LossTerms:
+    def _train_step(self, trained: nn.Module, batch: tuple[Tensor, Tensor | None]) -> LossTerms:
+        x0, labels = batch
         cfg = self.cfg
         lr = cfg.lr * lr_factor(self.step, cfg)
         for group in self.optimizer.param_groups:
@@ -266,10 +303,10 @@ class Trainer:
         ).to(self.device)
         noise = torch.randn(x0.shape, generator=self.generator).to(self.device)
         x_t = self.schedule.q_sample(x0, levels, noise)
-        terms = self.loss(
-            Denoiser(trained, self.schedule, self.target, self.model_cfg.skip_power)(x_t, levels),
-            x0,
-        )
+        denoiser = Denoiser(trained, self.schedule, self.target, self.model_cfg.skip_power)
+        if labels is not None:
+            labels = self._drop_labels(labels).to(self.device)
+        terms = self.loss(denoiser(x_t, levels, labels=labels), x0)
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(self.network.parameters(), cfg.grad_clip)
@@ -277,14 +314,28 @@ class Trainer:
         self.ema.update(self.network, self.step)
         return terms.detach()
 
-    def _batches(self) -> Iterator[Tensor]:
-        """Endless augmented, normalised training batches (B, C, K) on the device."""
-        data = WindowDataset(self.train_clips, self.model_cfg.window, self.cfg.stride, None)
+    def _drop_labels(self, labels: Tensor) -> Tensor:
+        """(B, 2, K) labels with label dropout: per sample, with probability p each, no labels,
+        no action, or no style."""
+        p = self.cfg.label_dropout
+        u = torch.rand(labels.shape[0], generator=self.generator)
+        drop_action = u < 2 * p  # [0, p): both, [p, 2p): the action
+        drop_style = (u < p) | ((u >= 2 * p) & (u < 3 * p))
+        keep = torch.stack([~drop_action, ~drop_style], dim=1)[:, :, None]  # (B, 2, 1)
+        return torch.where(keep, labels, torch.full_like(labels, NULL))
+
+    def _batches(self) -> Iterator[tuple[Tensor, Tensor | None]]:
+        """Endless augmented, normalised training batches (B, C, K) on the device, with their
+        labels (B, 2, K) (None for an unconditioned model)."""
+        windows = WindowDataset(self.train_clips, self.model_cfg.window, self.cfg.stride, None)
+        data = _Labelled(windows, self.train_labels)
         sampler: Sampler[int]
         if self.cfg.still_weight < 1:  # i.i.d. draws per process, still windows rarer
             k = self.model_cfg.window
             still = (
-                torch.tensor([float(self.train_speeds[c][s : s + k].mean()) for c, s in data.index])
+                torch.tensor(
+                    [float(self.train_speeds[c][s : s + k].mean()) for c, s in windows.index]
+                )
                 < self.cfg.still_speed
             )
             weights = torch.where(still, self.cfg.still_weight, 1.0).double()
@@ -303,29 +354,43 @@ class Trainer:
         while True:
             if isinstance(sampler, DistributedSampler):
                 sampler.set_epoch(epoch)
-            for raw in loader:  # (B, C, K) raw features
+            for raw, clip_ids in loader:  # (B, C, K) raw features, (B, 2) their clips' labels
+                k = raw.shape[-1]
+                labels = clip_ids[:, :, None].expand(-1, -1, k).clone()  # (B, 2, K)
+                chained, labels = self._chain(raw.transpose(1, 2), labels)
+                flip = torch.rand(raw.shape[0], generator=self.generator) < 0.5
                 x = augment_batch(
-                    self._chain(raw.transpose(1, 2)),
+                    chained,
                     self.mirror if self.cfg.mirror else None,
                     self.top_joints,
                     self.cfg.turn,
                     self.generator,
+                    flip=flip,
                 )
-                yield self.normalizer.normalize(x).transpose(1, 2).contiguous().to(self.device)
+                if self.cfg.mirror:
+                    labels = torch.where(
+                        flip[:, None, None], self.model_cfg.vocabulary.mirror(labels), labels
+                    )
+                x = self.normalizer.normalize(x).transpose(1, 2).contiguous().to(self.device)
+                yield x, (labels if self.conditioned else None)
             epoch += 1
 
-    def _chain(self, windows: Tensor) -> Tensor:
-        """(B, K, C): each window replaced by a chained one with probability `chain`."""
+    def _chain(self, windows: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, K, C) and (B, 2, K): each window replaced by a chained one with probability
+        `chain`, its labels by its two clips' labels, each on its own frames."""
         if self.chainer is None:
-            return windows
+            return windows, labels
         picks = (torch.rand(windows.shape[0], generator=self.generator) < self.cfg.chain).tolist()
         if not any(picks):
-            return windows
-        out = windows.clone()
+            return windows, labels
+        out, out_labels = windows.clone(), labels.clone()
         for i, pick in enumerate(picks):
             if pick:
-                out[i] = self.chainer.sample(self.generator).to(out)
-        return out
+                window, first, second, a = self.chainer.draw(self.generator)
+                out[i] = window.to(out)
+                out_labels[i, :, :a] = self.clip_labels[first][:, None]
+                out_labels[i, :, a:] = self.clip_labels[second][:, None]
+        return out, out_labels
 
     # -- validation -------------------------------------------------------------------------
     @torch.no_grad()
@@ -333,8 +398,9 @@ class Trainer:
         """Loss of the EMA network on held-out files, with fixed windows, levels and noise."""
         if not self.val_clips:
             return {}
-        data = WindowDataset(
-            self.val_clips, self.model_cfg.window, self.cfg.stride, self.normalizer
+        data = _Labelled(
+            WindowDataset(self.val_clips, self.model_cfg.window, self.cfg.stride, self.normalizer),
+            self.val_labels,
         )
         count = min(len(data), self.cfg.val_batches * self.cfg.batch_size)
         picks = torch.linspace(0, len(data) - 1, count).long().tolist()
@@ -345,7 +411,16 @@ class Trainer:
         totals: dict[str, float] = {}
         chunks = [picks[i : i + self.cfg.batch_size] for i in range(0, count, self.cfg.batch_size)]
         for chunk in chunks:
-            x0 = torch.stack([data[i] for i in chunk]).to(self.device)
+            items = [data[i] for i in chunk]
+            x0 = torch.stack([x for x, _ in items]).to(self.device)
+            frames = x0.shape[-1]
+            labels = (
+                torch.stack([ids for _, ids in items])[:, :, None]
+                .expand(-1, -1, frames)
+                .to(self.device)
+                if self.conditioned
+                else None
+            )
             levels = sample_training_levels(
                 len(chunk), self.model_cfg, self.cfg.p_random, False, gen
             ).to(self.device)
@@ -353,7 +428,7 @@ class Trainer:
             x_t = self.schedule.q_sample(x0, levels, noise)
             terms = self.loss(
                 Denoiser(network, self.schedule, self.target, self.model_cfg.skip_power)(
-                    x_t, levels
+                    x_t, levels, labels=labels
                 ),
                 x0,
             )
@@ -415,6 +490,20 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.step = int(state["step"])
         log.info("resumed from %s at step %d", self.files.last, self.step)
+
+
+class _Labelled(Dataset[tuple[Tensor, Tensor]]):
+    """A WindowDataset's windows with their clip's label ids (2,)."""
+
+    def __init__(self, windows: WindowDataset, clip_labels: list[Tensor]) -> None:
+        self.windows = windows
+        self.clip_labels = clip_labels
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, i: int) -> tuple[Tensor, Tensor]:
+        return self.windows[i], self.clip_labels[self.windows.index[i][0]]
 
 
 def lr_factor(step: int, cfg: TrainConfig) -> float:

@@ -1,7 +1,13 @@
 """A 1D U-Net over time: a noisy motion window and its per-frame levels in, the clean window out.
 
 The network knows nothing of diffusion (schedule.py does): `Unet1D(x, levels) -> x0`, with x and
-x0 (B, C, K) channel-first and levels (B, K), one noise level per frame. For multipliers (1, 2, 4):
+x0 (B, C, K) channel-first and levels (B, K), one noise level per frame. A conditioned network
+(num_actions, num_styles > 0) also takes labels (B, 2, K), an action id and a style id per
+frame (labels.py; id 0 is "no label"): their embeddings are added to the level embedding before
+its MLP, so they reach every block through the same FiLM. The label tables start at zero, so a
+network warm-started from an unconditioned one computes exactly what that one did.
+
+For multipliers (1, 2, 4):
 
     frames  channels   layers
     K       C -> w     input conv
@@ -46,6 +52,8 @@ class UnetConfig:
     dropout: float = 0.0  # dropout inside residual blocks
     kernel_size: int = 3  # temporal kernel of the convolutions (odd, keeps the length)
     norm_groups: int = 8  # GroupNorm groups; divides every channel count
+    num_actions: int = 0  # action names a conditioned network knows (0: no action input)
+    num_styles: int = 0  # style names (0: no style input); both embed id 0 as "no label"
 
     def __post_init__(self) -> None:
         # Accept lists (from JSON) but store tuples, so the config stays hashable.
@@ -54,6 +62,8 @@ class UnetConfig:
         for name in ("channels", "num_levels", "width", "res_blocks", "heads", "norm_groups"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.num_actions < 0 or self.num_styles < 0:
+            raise ValueError("num_actions and num_styles must be at least 0")
         if not self.multipliers or min(self.multipliers) < 1:
             raise ValueError(f"multipliers must be positive integers, got {self.multipliers}")
         if self.attention and len(self.attention) != len(self.multipliers):
@@ -75,6 +85,11 @@ class UnetConfig:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise ValueError(f"kernel_size must be odd and positive, got {self.kernel_size}")
+
+    @property
+    def conditioned(self) -> bool:
+        """Whether the network takes action or style labels."""
+        return self.num_actions > 0 or self.num_styles > 0
 
     @property
     def resolution_channels(self) -> tuple[int, ...]:
@@ -223,6 +238,16 @@ class Unet1D(nn.Module):
         attend = config.attention or (False,) * n
         # Per-frame level embedding MLP, as 1x1 convs over (B, E, K).
         self.level_mlp = nn.Sequential(nn.Conv1d(e, e, 1), nn.SiLU(), nn.Conv1d(e, e, 1))
+        self.label_embeds = nn.ModuleList(
+            [
+                nn.Embedding(n + 1, e, padding_idx=0)  # row 0, "no label", stays zero
+                for n in (config.num_actions, config.num_styles)
+                if n
+            ]
+        )  # action table first; none for an unconditioned network
+        for table in self.label_embeds:
+            assert isinstance(table, nn.Embedding)
+            nn.init.zeros_(table.weight)  # start as the unconditioned network
         self.input = nn.Conv1d(
             config.channels, config.width, config.kernel_size, padding=config.kernel_size // 2
         )
@@ -272,33 +297,55 @@ class Unet1D(nn.Module):
             options = f"{lower} or {lower + m}" if lower else f"{m}"
             raise ValueError(f"K={num_frames} is not a multiple of {m}; use {options}")
 
-    def embed_levels(self, levels: Tensor, extra: Tensor | None = None) -> LevelConditioning:
-        """Levels (B, K) in [0, T) -> the per-block FiLM tensors (see LevelConditioning).
-
-        `extra` (B or 1, E, K), optional, is added to the level features before the MLP: the
-        place for later per-frame conditioning such as embedded action or style labels.
-        """
+    def embed_levels(self, levels: Tensor, labels: Tensor | None = None) -> LevelConditioning:
+        """Levels (B, K) in [0, T), and labels (B or 1, 2, K) for a conditioned network (None:
+        all "no label") -> the per-block FiLM tensors (see LevelConditioning)."""
         self._check_levels(levels)
         self.check_length(levels.shape[1])
         e = sinusoidal_embedding(levels, self.config.level_embed_dim)  # (B, E, K)
-        if extra is not None:
-            if extra.dim() != 3 or extra.shape[1:] != e.shape[1:]:
-                raise ValueError(
-                    f"extra must have shape (B, {e.shape[1]}, {e.shape[2]}), "
-                    f"got {tuple(extra.shape)}"
-                )
-            e = e + extra
+        if labels is not None:
+            e = e + self.embed_labels(labels, levels.shape[1])
         pooled = [F.silu(self.level_mlp(e))]  # (B, E, K), then (B, E, K / 2**r) per resolution
         for _ in range(1, len(self.config.multipliers)):
             pooled.append(F.avg_pool1d(pooled[-1], 2))
         films = tuple(block.film(pooled[block.resolution]) for block in self._res_blocks())
         return LevelConditioning(films=films, num_frames=levels.shape[1])
 
+    def embed_labels(self, labels: Tensor, num_frames: int) -> Tensor:
+        """Labels (B, 2, K) long, action and style ids per frame -> (B, E, K) summed embeddings."""
+        cfg = self.config
+        if not cfg.conditioned:
+            raise ValueError("this network takes no labels (num_actions = num_styles = 0)")
+        if labels.dim() != 3 or labels.shape[1:] != (2, num_frames) or labels.dtype != torch.long:
+            raise ValueError(
+                f"labels must be long (B, 2, {num_frames}), got {labels.dtype} "
+                f"{tuple(labels.shape)}"
+            )
+        out = torch.zeros(labels.shape[0], cfg.level_embed_dim, num_frames, device=labels.device)
+        tables = iter(self.label_embeds)
+        for row, size in enumerate((cfg.num_actions, cfg.num_styles)):
+            if not size:
+                continue
+            ids = labels[:, row]  # (B, K)
+            if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) > size):
+                raise ValueError(
+                    f"label ids of row {row} must lie in [0, {size}], "
+                    f"got [{int(ids.min())}, {int(ids.max())}]"
+                )
+            out = out + next(tables)(ids).transpose(1, 2)  # (B, E, K)
+        return out
+
     def forward(
-        self, x: Tensor, levels: Tensor | None = None, *, cond: LevelConditioning | None = None
+        self,
+        x: Tensor,
+        levels: Tensor | None = None,
+        *,
+        cond: LevelConditioning | None = None,
+        labels: Tensor | None = None,
     ) -> Tensor:
-        """x (B, C, K) and either levels (B or 1, K) or cond from embed_levels -> x0 (B, C, K)."""
-        cond = self._conditioning(x, levels, cond)
+        """x (B, C, K) and either levels (B or 1, K) (with labels (B or 1, 2, K) when
+        conditioned) or cond from embed_levels -> x0 (B, C, K)."""
+        cond = self._conditioning(x, levels, cond, labels)
         skips: list[Tensor] = []
         h = self.input(x)  # (B, w, K)
         for stage in self.down:
@@ -310,7 +357,11 @@ class Unet1D(nn.Module):
         return self.output(h)  # (B, C, K)
 
     def _conditioning(
-        self, x: Tensor, levels: Tensor | None, cond: LevelConditioning | None
+        self,
+        x: Tensor,
+        levels: Tensor | None,
+        cond: LevelConditioning | None,
+        labels: Tensor | None,
     ) -> LevelConditioning:
         if x.dim() != 3 or x.shape[1] != self.config.channels:
             raise ValueError(
@@ -319,6 +370,8 @@ class Unet1D(nn.Module):
         batch, _, frames = x.shape
         self.check_length(frames)
         if cond is not None and levels is None:
+            if labels is not None:
+                raise ValueError("labels go into embed_levels when cond is given")
             if cond.num_frames != frames or cond.batch_size not in (1, batch):
                 raise ValueError(
                     f"cond was computed for batch {cond.batch_size} and K={cond.num_frames}, "
@@ -332,7 +385,9 @@ class Unet1D(nn.Module):
                 f"levels must have shape ({batch}, {frames}) or (1, {frames}), "
                 f"got {tuple(levels.shape)}"
             )
-        return self.embed_levels(levels)
+        if labels is not None and labels.shape[0] not in (1, batch):
+            raise ValueError(f"labels must have batch {batch} or 1, got {tuple(labels.shape)}")
+        return self.embed_levels(levels, labels)
 
     def _check_levels(self, levels: Tensor) -> None:
         t = self.config.num_levels

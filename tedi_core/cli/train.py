@@ -20,6 +20,7 @@ from tedi_core.config import TrainConfig, read_config
 from tedi_core.dataset import load_corpus
 from tedi_core.distributed import init_distributed, shutdown
 from tedi_core.features import FeatureLayout
+from tedi_core.labels import Vocabulary
 from tedi_core.train import Trainer
 
 
@@ -69,13 +70,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         corpus = load_corpus(args.data, progress=dist.is_main and not args.no_progress)
         channels = FeatureLayout.for_skeleton(corpus.skeleton).channels
-        model_cfg, train_cfg = read_config(args.config, channels)
+        everything = Vocabulary.from_clip_labels(c.labels for c in corpus.clips)
+        _, train_cfg = read_config(args.config, channels, everything)
         overrides: dict[str, Any] = {
             f.name: getattr(args, f.name)
             for f in dataclasses.fields(TrainConfig)
             if getattr(args, f.name) is not None
         }
         train_cfg = dataclasses.replace(train_cfg, **overrides)
+        train_ids, _ = corpus.split(train_cfg.val_fraction)  # a model knows training labels only
+        vocabulary = Vocabulary.from_clip_labels(corpus.clips[i].labels for i in train_ids)
+        model_cfg, _ = read_config(args.config, channels, vocabulary)
         if abs(corpus.fps - model_cfg.fps) > 1e-6:
             corpus = load_corpus(args.data, fps=model_cfg.fps, progress=dist.is_main)
         trainer = Trainer(

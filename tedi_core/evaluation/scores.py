@@ -100,7 +100,6 @@ class Reference:
             pose_spread=_mean_pair_distance(poses.flatten(1)),
         )
 
-
     def lines(self) -> dict[str, float]:
         """The reference's lines and spreads as plain numbers (reports, JSON)."""
         return {

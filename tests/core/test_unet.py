@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -103,16 +104,27 @@ def test_level_of_one_frame_changes_outputs_near_that_frame(model: Unet1D) -> No
     assert near > 2 * far  # the conditioning is per frame, not a global summary
 
 
-def test_extra_embedding_is_added_before_the_mlp(model: Unet1D) -> None:
-    levels = torch.randint(0, TINY.num_levels, (1, 16))
-    x = torch.randn(1, TINY.channels, 16)
+def test_labels_start_as_the_unconditioned_network_and_act_per_frame(model: Unet1D) -> None:
+    conditioned = Unet1D(dataclasses.replace(TINY, num_actions=3, num_styles=2))
+    state = {k: v for k, v in conditioned.state_dict().items() if not k.startswith("label_embeds")}
+    model.load_state_dict(state)
+    levels = torch.randint(0, TINY.num_levels, (2, 16))
+    x = torch.randn(2, TINY.channels, 16)
+    labels = torch.tensor([[1, 2], [3, 1]])[:, :, None].expand(2, 2, 16).clone()
     with torch.no_grad():
-        zero = model.embed_levels(levels, extra=torch.zeros(1, TINY.level_embed_dim, 16))
-        other = model.embed_levels(levels, extra=torch.randn(1, TINY.level_embed_dim, 16))
-        assert torch.equal(model(x, cond=zero), model(x, levels))
-        assert not torch.allclose(model(x, cond=other), model(x, levels))
-    with pytest.raises(ValueError, match="extra"):
-        model.embed_levels(levels, extra=torch.zeros(1, 3, 16))
+        # zero-initialised tables: labels change nothing until trained
+        assert torch.equal(conditioned(x, levels, labels=labels), model(x, levels))
+        for table in conditioned.label_embeds:
+            table.weight[1:].normal_()  # row 0, "no label", is zero by construction
+        null = torch.zeros_like(labels)
+        assert torch.equal(conditioned(x, levels, labels=null), conditioned(x, levels))
+        assert not torch.allclose(conditioned(x, levels, labels=labels), conditioned(x, levels))
+        cond = conditioned.embed_levels(levels, labels)
+        assert torch.equal(conditioned(x, cond=cond), conditioned(x, levels, labels=labels))
+    with pytest.raises(ValueError, match="ids of row 0"):
+        conditioned.embed_levels(levels, torch.full((2, 2, 16), 4))
+    with pytest.raises(ValueError, match="takes no labels"):
+        model.embed_levels(levels, labels)
 
 
 def test_levels_out_of_range_are_rejected(model: Unet1D) -> None:
