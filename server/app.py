@@ -25,13 +25,14 @@ from fastapi import Depends, FastAPI, Header, Query, Request, Response, WebSocke
 from fastapi.responses import PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.cors import CORSMiddleware
+from torch import Tensor
 
 from tedi_core.checkpoint import TediModel, load_model
 from tedi_core.footlock import FootLockConfig
 from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
 from tedi_core.primer import Primer
 from tedi_core.sampler import Stream
-from tedi_server import drain, errors, redact, snapshot
+from tedi_server import drain, errors, labels, redact, snapshot
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
 from tedi_server.errors import ApiError, error_response
@@ -46,6 +47,9 @@ from tedi_server.schemas import (
     GuideOut,
     Health,
     JointOut,
+    LabelsInput,
+    LabelsOut,
+    LabelsSet,
     MotionInput,
     PrimerSet,
     SessionCreated,
@@ -254,7 +258,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         response_model=SessionCreated,
         dependencies=[Depends(check_api_key)],
         tags=["sessions"],
-        responses=errors.responses(401, 403, 404, 422, 429, 503),
+        responses=errors.responses(401, 403, 404, 409, 422, 429, 503),
     )
     async def create_session(body: CreateSession) -> SessionCreated:
         """Create a session: a new stream (cold start or from a primer), or a snapshot's."""
@@ -265,8 +269,12 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             raise ApiError(422, f"this model streams at {fps:g} fps; omit fps or send {fps:g}")
         session_id = state.new_id()
         if body.snapshot is not None:
-            if body.primer is not None or body.seed is not None:
-                raise ApiError(422, "a session from a snapshot takes neither seed nor primer")
+            if any(v is not None for v in (body.primer, body.seed, body.action, body.style)):
+                raise ApiError(
+                    422, "a session from a snapshot takes no seed, primer, action or style"
+                )
+            if body.guidance is not None:
+                raise ApiError(422, "a session from a snapshot keeps its guidance")
             session = state.restore(body.snapshot, session_id)
         else:
             if body.frames_per_step not in engine.samplers:
@@ -276,6 +284,7 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                     f"(as trained), got {body.frames_per_step}",
                 )
             seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
+            ids = labels.start_labels(model, body.action, body.style, body.guidance)
             primer, name = None, None
             if body.primer is not None:
                 primer, name = await asyncio.to_thread(
@@ -286,7 +295,9 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                     settings.max_primer_frames,
                     "primer",
                 )
-            stream, controller = await _new_stream(engine, seed, body.frames_per_step, primer)
+            stream, controller = await _new_stream(
+                engine, seed, body.frames_per_step, primer, ids, body.guidance
+            )
             session = Session(
                 session_id,
                 seed,
@@ -307,7 +318,14 @@ def _routes(app: FastAPI, state: ServerState) -> None:
         responses=errors.responses(*SESSION_ERRORS),
     )
     async def session_status(session: SessionDep) -> SessionStatus:
-        return _status(session)
+        status = _status(session)
+        if not engine.conditioned:
+            return status
+        sampler = engine.samplers[session.s]
+        now, planned = await state.run_on(session, lambda: labels.status(session, sampler))
+        return status.model_copy(
+            update={"labels": now, "planned": planned, "guidance": session.stream.guidance}
+        )
 
     @app.delete(
         "/sessions/{session_id}",
@@ -347,6 +365,8 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             dropped = len(session.pending_guides())
             for g in session.pending_guides():
                 g.cancelled = True
+            sampler = engine.samplers[session.s]
+            labels.carry(sampler, session.stream, session.offset, stream, session.next_seq)
             session.stream, session.controller = stream, controller
             session.offset = session.next_seq
             session.origin = controller.origin.clone()
@@ -465,6 +485,20 @@ def _routes(app: FastAPI, state: ServerState) -> None:
 
         return await state.run_on(session, apply)
 
+    @app.put(
+        "/sessions/{session_id}/labels",
+        response_model=LabelsSet,
+        tags=["control"],
+        responses=errors.responses(*SESSION_ERRORS, 409, 429),
+    )
+    async def set_labels(session: SessionDep, body: LabelsInput) -> LabelsSet:
+        """Change the action, style or guidance (labels.py): fully in force from `frame`."""
+        change = labels.Change.parse(labels.vocabulary(model), body)
+        sampler = engine.samplers[session.s]
+        out = await state.run_on(session, lambda: labels.apply(session, sampler, change))
+        state.metrics.label_changes.inc()
+        return out
+
     # -- streaming ----------------------------------------------------------------------------
     @app.websocket("/sessions/{session_id}/stream")
     async def stream(
@@ -507,6 +541,17 @@ def _routes(app: FastAPI, state: ServerState) -> None:
             fps=fps,
             frames_per_step=sorted(engine.samplers),
             contacts=CONTACT_NAMES,
+        )
+
+    @app.get("/labels", response_model=LabelsOut, tags=["model"])
+    async def model_labels() -> LabelsOut:
+        """The action and style names the model knows (none: it takes no labels)."""
+        vocab = model.config.vocabulary
+        return LabelsOut(
+            conditioned=engine.conditioned,
+            actions=list(vocab.actions),
+            styles=list(vocab.styles),
+            guidance=engine.samplers[min(engine.samplers)].guidance,
         )
 
     @app.get("/clips", response_model=list[ClipOut], tags=["model"])
@@ -588,12 +633,17 @@ def _in_seq(message: str, session: Session) -> str:
 
 
 async def _new_stream(
-    engine: Engine, seed: int, s: int, primer: Primer | None
+    engine: Engine,
+    seed: int,
+    s: int,
+    primer: Primer | None,
+    ids: Tensor | None = None,
+    guidance: float | None = None,
 ) -> tuple[Stream, Controller]:
     # On the loop: a start allocates one buffer and pins at most K primer frames (about a
     # millisecond); a worker thread would cost more in GIL hand-offs while the engine runs.
     try:
-        return engine.new_stream(seed, s, primer)
+        return engine.new_stream(seed, s, primer, ids, guidance)
     except ValueError as err:  # a primer the sampler cannot start from
         raise ApiError(422, f"primer refused: {err}") from err
 

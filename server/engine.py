@@ -20,6 +20,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import torch
+from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
@@ -52,6 +53,7 @@ class Engine:
         self.max_batch = max_batch
         self.lookahead = lookahead
         self.foot_lock = foot_lock  # None: streams go out as generated
+        self.conditioned = model.config.unet.conditioned  # frames carry their labels
         self.samplers = {
             s: RollingSampler(model, s, device=self.device, precision=precision)
             for s in model.config.frames_per_step
@@ -89,13 +91,23 @@ class Engine:
         return self._thread is not None and self._thread.is_alive()
 
     # -- sessions (call under no lock; they take it) ----------------------------------------
-    def new_stream(self, seed: int, s: int, primer: Primer | None) -> tuple[Stream, Controller]:
+    def new_stream(
+        self,
+        seed: int,
+        s: int,
+        primer: Primer | None,
+        labels: Tensor | None = None,
+        guidance: float | None = None,
+    ) -> tuple[Stream, Controller]:
+        """A started stream; `labels` (2,) ids and `guidance` as in RollingSampler.start."""
         sampler = self.samplers[s]
         with torch.inference_mode():
             stream = sampler.start(
                 seed,
                 None if primer is None else primer.features,
                 warmup_stride=self.warmup_stride[s],
+                labels=labels,
+                guidance=guidance,
             )
         controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
         return stream, controller
@@ -230,6 +242,7 @@ class Engine:
             [x.fps for x, _ in done],
             [x.foot_lock for x, _ in done],
             [x.guide_spans() for x, _ in done],
+            label_ids=torch.stack([_ids(o) for _, o in done]) if self.conditioned else None,
         )
         for (session, _), new, origin in zip(done, frames, origins, strict=True):
             session.append(new, origin)
@@ -256,8 +269,16 @@ class Engine:
 MAX_FAILURES = 3  # a session whose step fails alone this many times in a row is closed
 
 
+def _ids(out: StepOutput) -> Tensor:
+    """(2, s) the labels the popped frames were made with."""
+    if out.labels is None:
+        raise ValueError("a conditioned model's step output carries no labels")
+    return out.labels
+
+
 def _save(stream: Stream) -> tuple[Any, ...]:
-    """What RollingSampler.step changes on a stream (it replaces tensors, never edits the old)."""
+    """What RollingSampler.step changes on a stream (it replaces tensors, never edits the old;
+    set_labels clones before it edits, and label_plan loses entries, so it is copied)."""
     return (
         stream.buffer,
         stream.levels,
@@ -268,6 +289,10 @@ def _save(stream: Stream) -> tuple[Any, ...]:
         stream.pin_strict,
         dict(stream.pending),
         stream.recent,
+        stream.labels,
+        stream.label_base,
+        dict(stream.label_plan),
+        stream.guidance,
     )
 
 
@@ -282,5 +307,9 @@ def _restore(stream: Stream, saved: tuple[Any, ...]) -> None:
         stream.pin_strict,
         stream.pending,
         stream.recent,
+        stream.labels,
+        stream.label_base,
+        stream.label_plan,
+        stream.guidance,
     ) = saved
     stream.generator.set_state(generator_state)

@@ -1,9 +1,10 @@
 """JSON errors: every failure answers {"error": code, "message": text, ...details}.
 
 Status codes (DESIGN.md section 6): 401 no token, 403 wrong token or API key, 404 unknown
-session, guide or clip, 409 a guide or trajectory too late or overlapping (with the earliest
-frame that can be honoured), 413 too large, 422 malformed input, 429 at capacity. `responses`
-declares them in the OpenAPI schema, so that the schema names every status a route answers.
+session, guide or clip, 409 a guide, trajectory or label change too late or overlapping (with
+the earliest frame that can be honoured) or labels for a model without any, 413 too large, 422
+malformed input, 429 at capacity. `responses` declares them in the OpenAPI schema, so that the
+schema names every status a route answers.
 """
 
 from __future__ import annotations
@@ -39,10 +40,12 @@ WHEN = {
     403: "wrong session token or key",
     408: "the request body did not arrive within TEDI_BODY_TIMEOUT_S",
     404: "unknown session, guide or clip",
-    409: "too late or overlapping (earliest_frame says when), or no longer cancellable",
+    409: "too late or overlapping (earliest_frame says when), no longer cancellable, or labels "
+    "for a model trained without any",
     413: "request body over TEDI_MAX_UPLOAD_BYTES, or a clip over its frame limit",
     422: "malformed input: body or parameters, BVH, skeleton, NaN, a refused snapshot",
-    429: "at capacity: TEDI_MAX_SESSIONS sessions, or TEDI_MAX_GUIDES pending guides",
+    429: "at capacity: TEDI_MAX_SESSIONS sessions, TEDI_MAX_GUIDES pending guides, or 32 "
+    "planned label changes",
     503: "the replica is draining, or the session is moving to another replica",
 }
 

@@ -9,6 +9,8 @@ A frame is the pose of one instant of a session's stream (docs/protocol.md, "Fra
     contacts   (4,) foot contact labels in [0, 1]: left heel, left toe, right heel, right toe,
                as generated (they drive the foot lock, which corrects the legs' rotations)
     positions  (J, 3) global joint positions, sent only to clients that ask for them
+    action     the action label the frame was made with (None: no label), and
+    style      its style label: both only in a conditioned model's frames
 
 Decoding runs in the engine's thread, once per tick for every frame the tick produced. A
 stream's foot lock (tedi_core/footlock.py) corrects its frames there, in order, before anything
@@ -47,6 +49,7 @@ class Frame:
     skeleton: Skeleton
     local: Tensor  # (J, 3, 3) float64 local rotations, kept for positions
     world_root: Tensor  # (3,) float64
+    labels: tuple[str | None, str | None] | None = None  # (action, style); None: unconditioned
 
     @functools.cached_property
     def positions(self) -> np.ndarray:
@@ -64,6 +67,8 @@ class Frame:
             "rotations": self.rotations.tolist(),
             "contacts": self.contacts.tolist(),
         }
+        if self.labels is not None:
+            msg["action"], msg["style"] = self.labels
         if positions:
             msg["positions"] = self.positions.tolist()
         return msg
@@ -77,13 +82,16 @@ def decode_frames(
     fps: list[float],
     locks: Sequence[FootLock | None] | None = None,
     guides: Sequence[Sequence[tuple[int, int]]] | None = None,
+    label_ids: Tensor | None = None,
 ) -> tuple[list[list[Frame]], Tensor]:
     """Frames of B streams' normalised (B, N, C) features, all decoded in one batch.
 
     origins (B, 2): each stream's root ground position before its first frame here. locks: each
     stream's foot lock (None: none), advanced through these frames; guides: each stream's guide
-    spans [start, stop) in seqs, which its lock leaves alone. Returns per stream its N frames,
-    and the new origins (B, 2): the last frames' ground positions.
+    spans [start, stop) in seqs, which its lock leaves alone. label_ids (B, 2, N): the action and
+    style ids each frame was made with (a conditioned model's; None: frames carry none).
+    Returns per stream its N frames, and the new origins (B, 2): the last frames' ground
+    positions.
     """
     raw = model.normalizer.denormalize(normalised.detach().cpu().double())
     rotations, root = decode(raw, model.skeleton, origins.double())  # (B, N, J, 3, 3), (B, N, 3)
@@ -100,6 +108,7 @@ def decode_frames(
     quats = matrix_to_quat(rotations).float().numpy()
     contacts = labels.float().numpy()
     root_np = root.float().numpy()
+    named = _names(model, label_ids, raw.shape[:2])
     frames = [
         [
             Frame(
@@ -111,12 +120,29 @@ def decode_frames(
                 skeleton=model.skeleton,
                 local=rotations[b, i],
                 world_root=root[b, i],
+                labels=None if named is None else named[b][i],
             )
             for i in range(n)
         ]
         for b, (first, rate) in enumerate(zip(first_seqs, fps, strict=True))
     ]
     return frames, root[:, -1][:, [0, 2]].float()
+
+
+def _names(
+    model: TediModel, labels: Tensor | None, shape: tuple[int, ...]
+) -> list[list[tuple[str | None, str | None]]] | None:
+    """Per stream and frame the (action, style) names of (B, 2, N) ids."""
+    if labels is None:
+        return None
+    if tuple(labels.shape) != (shape[0], 2, shape[1]):
+        raise ValueError(f"labels must be {(shape[0], 2, shape[1])}, got {tuple(labels.shape)}")
+    vocab = model.config.vocabulary
+    ids = labels.tolist()
+    return [
+        [(vocab.name("action", a), vocab.name("style", s)) for a, s in zip(*row, strict=True)]
+        for row in ids
+    ]
 
 
 def encode(message: dict[str, Any], wire: WireFormat) -> bytes | str:

@@ -51,6 +51,9 @@ class Metrics:
         self.sessions_moved = Counter(
             "tedi_sessions_moved", "Sessions handed to another replica (drain.py)", registry=r
         )
+        self.label_changes = Counter(
+            "tedi_label_changes", "Label or guidance changes accepted (PUT labels)", registry=r
+        )
         self.engine_errors = Counter(
             "tedi_engine_errors", "Engine ticks that raised (see the server log)", registry=r
         )

@@ -6,12 +6,16 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from tedi_core.sampler import MAX_GUIDANCE
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 # World positions in the model's units (cm for the bundled model), 10 km either way: finite is
 # not enough, a path from -1e308 to 1e308 moves by inf per frame and poisons the buffer.
 Position = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]
 QuatPart = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]  # normalised later
 Seq = Annotated[int, Field(gt=-(2**53), lt=2**53)]  # a session frame number
+Guidance = Annotated[float, Field(ge=0, le=MAX_GUIDANCE, allow_inf_nan=False)]  # CFG scale w
+LabelName = Annotated[str, Field(max_length=200)]  # an action or style name ("": no label)
 
 
 class Strict(BaseModel):
@@ -70,6 +74,11 @@ class CreateSession(Strict):
     snapshot: dict[str, Any] | None = Field(
         None, description="a GET /sessions/{id}/snapshot body: continue that stream exactly"
     )
+    action: LabelName | None = Field(None, description="action label (GET /labels); unset: none")
+    style: LabelName | None = Field(None, description="style label (GET /labels); unset: none")
+    guidance: Guidance | None = Field(
+        None, description="classifier-free guidance scale; unset: GET /labels' default"
+    )
 
 
 class SessionCreated(BaseModel):
@@ -113,6 +122,41 @@ class TrajectoryOut(BaseModel):
     last: int
 
 
+class LabelsOut(BaseModel):
+    """GET /labels: what the loaded model knows."""
+
+    conditioned: bool = Field(description="false: the model takes no labels (PUT labels: 409)")
+    actions: list[str]
+    styles: list[str]
+    guidance: float = Field(description="the default classifier-free guidance scale")
+
+
+class LabelsInput(Strict):
+    """PUT /sessions/{id}/labels: omitted action or style keep the one in force, null clears."""
+
+    action: LabelName | None = Field(None, description="omitted: kept; null or '': no label")
+    style: LabelName | None = Field(None, description="omitted: kept; null or '': no label")
+    guidance: Guidance | None = Field(None, description="new guidance scale, in force at once")
+    frame: Seq | None = Field(
+        None, description="seq from which the labels are in force; unset: the next frame pushed"
+    )
+
+
+class Labels(BaseModel):
+    action: str | None
+    style: str | None
+
+
+class LabelChange(Labels):
+    frame: int = Field(description="seq of the first frame carrying these labels")
+
+
+class LabelsSet(Labels):
+    frame: int = Field(description="seq from which the labels (and guidance) are fully in force")
+    planned_from: int = Field(description="first seq that may differ: frame - K + 1, or later")
+    guidance: float
+
+
 class SessionStatus(BaseModel):
     id: str
     seed: int
@@ -127,6 +171,11 @@ class SessionStatus(BaseModel):
     trajectory: TrajectoryOut | None
     primer: str | None
     idle_s: float
+    labels: Labels | None = Field(None, description="in force at next_seq; null: no labels")
+    planned: list[LabelChange] = Field(
+        default_factory=list, description="later frames where the labels change"
+    )
+    guidance: float | None = Field(None, description="the scale; null: the model has no labels")
 
 
 class JointOut(BaseModel):

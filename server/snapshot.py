@@ -1,13 +1,14 @@
 """A session's complete state as JSON, and a session rebuilt from it (drain and move servers).
 
 The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
-pins), its schedule (guides, trajectory path, origin), its foot lock's state (None where it
-has none; the restoring server builds the lock, app.py) and the session's counters, so a session
-made from it emits the frames the original would have emitted next, bit for bit, on any server
-running the same model (checked by the model's step and data fingerprint). Frames already
-emitted are not part of it (a client resumes from `next_seq`) unless it is taken with
-`history=True`: then it also holds the session's recent frames, so that a client of a session
-moved to another server resumes from the last seq it saw, as on the original (drain.py).
+pins, the labels of the buffer's frames, the label plan and the guidance scale), its schedule
+(guides, trajectory path, origin), its foot lock's state (None where it has none; the restoring
+server builds the lock, app.py) and the session's counters, so a session made from it emits the
+frames the original would have emitted next, bit for bit, on any server running the same model
+(checked by the model's step and data fingerprint). Frames already emitted are not part of it
+(a client resumes from `next_seq`) unless it is taken with `history=True`: then it also holds
+the session's recent frames, so that a client of a session moved to another server resumes from
+the last seq it saw, as on the original (drain.py).
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ from torch import Tensor
 from tedi_core.checkpoint import TediModel
 from tedi_core.guidance import Controller
 from tedi_core.rotations import quat_to_matrix
-from tedi_core.sampler import RollingSampler, Stream
+from tedi_core.sampler import RollingSampler, Stream, check_guidance
 from tedi_server.frames import Frame
+from tedi_server.labels import MAX_PLANNED, check_ids
 from tedi_server.session import GuideRecord, Session
 
 FORMAT = "tedi-stream-session/1"
@@ -86,6 +88,10 @@ def _take(session: Session, model: TediModel) -> dict[str, Any]:
             ],
             "warmup_stride": st.warmup_stride,
             "recent": None if st.recent is None else tensor_to_json(st.recent),
+            "labels": None if st.labels is None else tensor_to_json(st.labels),
+            "label_base": None if st.label_base is None else tensor_to_json(st.label_base),
+            "label_plan": [[f, ids.tolist()] for f, ids in sorted(st.label_plan.items())],
+            "guidance": st.guidance,
         },
         "controller": ctl.state(),
         "guides": [
@@ -176,6 +182,7 @@ def _restore(
         warmup_stride=int(s["warmup_stride"]),
         recent=_recent(s.get("recent"), c, sampler),
     )
+    _restore_labels(stream, s, model, sampler)
     controller = Controller(sampler, stream)
     controller.load_state(data["controller"])
     session = Session(
@@ -250,6 +257,7 @@ def _history_to_json(frames: list[Frame]) -> dict[str, Any]:
         "rotations": tensor_to_json(torch.from_numpy(np.stack([f.rotations for f in frames]))),
         "contacts": tensor_to_json(torch.from_numpy(np.stack([f.contacts for f in frames]))),
         "world_root": tensor_to_json(torch.stack([f.world_root for f in frames])),
+        "labels": None if frames[0].labels is None else [list(f.labels or ()) for f in frames],
     }
 
 
@@ -275,6 +283,7 @@ def _history_from_json(data: Any, model: TediModel, next_seq: int, fps: float) -
         if not bool(torch.isfinite(t).all()):
             raise ValueError(f"snapshot history {name} holds values that are not finite")
     local = quat_to_matrix(quats.double())  # (N, J, 3, 3)
+    labels = _history_labels(data.get("labels"), model, n)
     return [
         Frame(
             seq=first + i,
@@ -285,6 +294,7 @@ def _history_from_json(data: Any, model: TediModel, next_seq: int, fps: float) -
             skeleton=model.skeleton,
             local=local[i],
             world_root=world_root[i],
+            labels=None if labels is None else labels[i],
         )
         for i in range(n)
     ]
@@ -303,3 +313,48 @@ def _recent(data: Any, channels: int, sampler: RollingSampler) -> Tensor:
     if not bool(torch.isfinite(recent).all()):
         raise ValueError("snapshot recent holds values that are not finite")
     return recent.to(sampler.device)
+
+
+def _restore_labels(
+    stream: Stream, data: dict[str, Any], model: TediModel, sampler: RollingSampler
+) -> None:
+    """The stream's labels, plan and guidance; a snapshot without them (taken before labels
+    existed) keeps the defaults: no label, no plan, the sampler's guidance."""
+    stream.guidance = check_guidance(float(data.get("guidance", sampler.guidance)))
+    if data.get("labels") is None:
+        if data.get("label_base") is not None or data.get("label_plan"):
+            raise ValueError("snapshot label_base or label_plan given without labels")
+        return
+    labels = tensor_from_json(data["labels"], ("int64",))
+    base = tensor_from_json(data["label_base"], ("int64",))
+    if tuple(labels.shape) != (2, sampler.k) or tuple(base.shape) != (2,):
+        raise ValueError(f"snapshot labels must be (2, {sampler.k}) and label_base (2,)")
+    check_ids(model, labels, "snapshot labels")
+    check_ids(model, base, "snapshot label_base")
+    plan: dict[int, Tensor] = {}
+    top = stream.head + sampler.k
+    if len(data["label_plan"]) > MAX_PLANNED:
+        raise ValueError(f"snapshot label_plan has more than {MAX_PLANNED} changes")
+    for frame, ids in data["label_plan"]:
+        ids = torch.tensor(ids, dtype=torch.long).reshape(2)
+        check_ids(model, ids, "snapshot label_plan")
+        plan[_in_range("label_plan frame", frame, top, MAX_SEQ)] = ids.to(sampler.device)
+    stream.labels, stream.label_base = labels.to(sampler.device), base.to(sampler.device)
+    stream.label_plan = plan
+
+
+def _history_labels(
+    data: Any, model: TediModel, n: int
+) -> list[tuple[str | None, str | None]] | None:
+    """Recent frames' (action, style) names: each known to the model, or null."""
+    if data is None:
+        return None
+    vocab = model.config.vocabulary
+    if len(data) != n:
+        raise ValueError(f"snapshot history has {len(data)} labels for {n} frames")
+    out = []
+    for action, style in data:
+        vocab.id("action", action)  # LabelError (a ValueError) for a name it does not know
+        vocab.id("style", style)
+        out.append((action or None, style or None))
+    return out

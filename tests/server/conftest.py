@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Iterator
@@ -17,6 +18,7 @@ from fastapi import FastAPI
 from tedi_core.checkpoint import TediModel
 from tedi_core.config import ModelConfig
 from tedi_core.features import FeatureLayout
+from tedi_core.labels import Vocabulary
 from tedi_core.normalizer import Normalizer
 from tedi_core.skeleton import Skeleton
 from tedi_core.unet import Unet1D, UnetConfig
@@ -52,6 +54,26 @@ def tiny_model(window: int = K, skeleton: Skeleton | None = None, smoothing: int
     if smoothing:
         metadata["sampling"] = {"smoothing": smoothing}
     return TediModel(config, network, skel, layout, norm, 7, metadata)
+
+
+VOCAB = Vocabulary(("run", "walk", "wave"), ("happy", "tired"))
+
+
+def tiny_conditioned_model(guidance: float | None = None, smoothing: int = 0) -> TediModel:
+    """tiny_model() conditioned on VOCAB, its label tables random (as if trained: a label
+    changes the frames); `guidance` the default scale its metadata advises."""
+    base = tiny_model(smoothing=smoothing)
+    unet = dataclasses.replace(base.config.unet, num_actions=3, num_styles=2)
+    config = dataclasses.replace(base.config, unet=unet, vocabulary=VOCAB)
+    torch.manual_seed(1)
+    network = Unet1D(unet).eval()
+    with torch.no_grad():
+        for table in network.label_embeds:
+            table.weight[1:].normal_(0, 2)
+    metadata = {**base.metadata, "data_fingerprint": "tiny-conditioned"}
+    if guidance is not None:
+        metadata["sampling"] = {**metadata.get("sampling", {}), "guidance": guidance}
+    return dataclasses.replace(base, config=config, network=network, metadata=metadata)
 
 
 @dataclass

@@ -42,6 +42,7 @@ def _routes(b: dict[str, Any]) -> list[tuple[str, str, dict[str, Any] | None]]:
         ("DELETE", f"/sessions/{sid}/guides/1", None),
         ("POST", f"/sessions/{sid}/trajectory", {"start": 60, "xz": [[0.0, 0.0]]}),
         ("PUT", f"/sessions/{sid}/primer", {"bvh": guide_bvh(20)}),
+        ("PUT", f"/sessions/{sid}/labels", {"guidance": 2.0}),
         ("DELETE", f"/sessions/{sid}", None),
     ]
 
