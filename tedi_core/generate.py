@@ -2,7 +2,9 @@
 
 The streaming server does the same stepping for many sessions at once; this is the single
 stream, as-fast-as-possible path used by `tedi-generate` and the evaluation. Guides and a
-trajectory (guidance.py) are scheduled on the stream before its first step. With a foot lock
+trajectory (guidance.py) are scheduled on the stream before its first step, and so are label
+switches (a conditioned model's action and style from an output frame on, sampler.py
+"Labels"). With a foot lock
 config the decoded motion goes through the foot lock (footlock.py), as the server's frames do,
 leaving the guides' frames as generated.
 """
@@ -36,15 +38,28 @@ def generate_features(
     warmup_stride: int | None = None,
     temperature: float | None = None,
     smoothing: int | None = None,
+    labels: Tensor | None = None,
+    switches: Sequence[tuple[int, Tensor]] = (),
+    guidance: float | None = None,
 ) -> Tensor:
     """(frames, C) raw features of the first `frames` emitted frames of one stream.
 
     Raises guidance.ScheduleError when a guide or the trajectory cannot be honoured.
     `warmup_stride` as in RollingSampler.start (the server starts streams with a larger one);
-    `temperature` and `smoothing` as in RollingSampler (None: the model's recommendation).
+    `temperature`, `smoothing` and `guidance` as in RollingSampler (None: the model's
+    recommendation). `labels` (2,) long: the action and style ids of every frame; `switches`:
+    (output frame n, (2,) ids) from which frames carry other labels (set_labels: planned over
+    the K frames before n; a later switch at or before an earlier one's frame drops it).
     """
-    sampler = RollingSampler(model, frames_per_step, temperature=temperature, smoothing=smoothing)
-    stream = sampler.start(seed, None if primer is None else primer.features, warmup_stride)
+    sampler = RollingSampler(
+        model, frames_per_step, temperature=temperature, smoothing=smoothing, guidance=guidance
+    )
+    features = None if primer is None else primer.features
+    stream = sampler.start(seed, features, warmup_stride, labels=labels)
+    for frame, ids in switches:
+        if frame < 0:
+            raise ValueError(f"a label switch frame must not be negative, got {frame}")
+        sampler.set_labels(stream, ids, frame)
     controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
     for guide in guides:
         controller.schedule_guide(guide)
@@ -100,10 +115,14 @@ def generate_motion(
     temperature: float | None = None,
     smoothing: int | None = None,
     foot_lock: FootLockConfig | None = None,
+    labels: Tensor | None = None,
+    switches: Sequence[tuple[int, Tensor]] = (),
+    guidance: float | None = None,
 ) -> Motion:
     """The generated frames as a Motion, continuing from the primer's root position.
 
-    `foot_lock` as in decode_generated (None: the frames as generated)."""
+    `foot_lock` as in decode_generated (None: the frames as generated); `labels`, `switches`
+    and `guidance` as in generate_features."""
     feats = generate_features(
         model,
         frames,
@@ -115,5 +134,8 @@ def generate_motion(
         trajectory=trajectory,
         temperature=temperature,
         smoothing=smoothing,
+        labels=labels,
+        switches=switches,
+        guidance=guidance,
     )
     return decode_generated(model, feats, primer, foot_lock, guides)

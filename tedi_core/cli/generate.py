@@ -1,7 +1,9 @@
 """`tedi-generate`: write a generated motion to BVH or NPZ, from a primer or from a cold start.
 
 Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) steer the stream
-(guidance.py). Planted feet are held by the foot lock (footlock.py) unless `--no-foot-lock`.
+(guidance.py); with a conditioned model `--action`, `--style` and `--switch N:ACTION[:STYLE]`
+choose its labels (sampler.py, "Labels") and `--guidance` the classifier-free guidance scale.
+Planted feet are held by the foot lock (footlock.py) unless `--no-foot-lock`.
 A `.npz` output holds `features` (N, C) raw, as generated, `root_positions` (N, 3),
 `rotations_quat` (N, J, 4) local rotations as w, x, y, z (after the foot lock), `fps` and
 `joint_names` (J,).
@@ -29,6 +31,7 @@ from tedi_core.motion import Motion
 from tedi_core.primer import primer_from_bvh
 from tedi_core.render import filmstrip
 from tedi_core.rotations import matrix_to_quat
+from tedi_core.sampler import check_guidance
 
 DEFAULT_SECONDS = 20.0
 
@@ -78,6 +81,27 @@ def build_parser() -> argparse.ArgumentParser:
         "model's advice, 3 for the bundled model; 0: the raw predictions)",
     )
     parser.add_argument(
+        "--action", help="action label of every frame (a conditioned model's; default: none)"
+    )
+    parser.add_argument(
+        "--style", help="style label of every frame (a conditioned model's; default: none)"
+    )
+    parser.add_argument(
+        "--switch",
+        action="append",
+        default=[],
+        metavar="N:ACTION[:STYLE]",
+        help="from output frame N on, the frames carry ACTION (and STYLE; omitted: the style "
+        "in force is kept; an empty name: no label); the buffer plans the change over the K "
+        "frames before N (repeatable)",
+    )
+    parser.add_argument(
+        "--guidance",
+        type=float,
+        help="classifier-free guidance scale in [0, 10] (default: the model's advice, else 1; "
+        "a scale other than 1 costs a second network pass per step while labels are set)",
+    )
+    parser.add_argument(
         "--no-foot-lock",
         action="store_true",
         help="write the legs as generated: no contact-driven foot lock (on by default, it keeps "
@@ -98,6 +122,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             primer = primer_from_bvh(read_bvh(args.primer), model.skeleton, fps)
         frames = output_frames(args.frames, args.seconds, fps)
         guides = [load_guide(spec, model) for spec in args.guide]
+        labels, switches = label_plan(args.action, args.style, args.switch, model)
+        if args.guidance is not None:
+            check_guidance(args.guidance)
         trajectory = load_trajectory(args.trajectory) if args.trajectory else None
         with tqdm(total=frames, desc="generating", unit="frame", file=sys.stderr) as bar:
             features = generate_features(
@@ -111,6 +138,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 trajectory=trajectory,
                 temperature=args.temperature,
                 smoothing=args.smoothing,
+                labels=labels,
+                switches=switches,
+                guidance=args.guidance,
             )
         lock = None if args.no_foot_lock else FootLockConfig()
         motion = decode_generated(model, features, primer, lock, guides)
@@ -134,6 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed,
         "primer": args.primer,
         "foot_lock": not args.no_foot_lock,
+        **({"action": args.action, "style": args.style} if labels is not None else {}),
         **summary(motion),
     }
     if args.json:
@@ -162,6 +193,35 @@ def load_guide(spec: str, model: TediModel) -> Guide:
     except ValueError as err:  # BvhError is a ValueError too
         raise ValueError(f"--guide {path}: {err}") from err
     return Guide(clip.features, int(frame))
+
+
+def label_plan(
+    action: str | None, style: str | None, specs: Sequence[str], model: TediModel
+) -> tuple[Tensor | None, list[tuple[int, Tensor]]]:
+    """The (2,) ids of --action/--style (None: none given) and each --switch as (frame, ids),
+    sorted by frame; ValueError (LabelError) naming the labels the model knows."""
+    vocab = model.config.vocabulary
+    if action is None and style is None and not specs:
+        return None, []
+    labels = vocab.encode(action, style)
+    switches, current = [], labels
+    for frame, name, style_name in sorted(parse_switch(spec) for spec in specs):
+        ids = current.clone()
+        ids[0] = vocab.id("action", name)
+        if style_name is not None:
+            ids[1] = vocab.id("style", style_name)
+        switches.append((frame, ids))
+        current = ids
+    return labels, switches
+
+
+def parse_switch(spec: str) -> tuple[int, str, str | None]:
+    """`N:ACTION[:STYLE]` -> (N, ACTION, STYLE or None when omitted)."""
+    frame, sep, rest = spec.partition(":")
+    if not sep or not frame.isdigit():
+        raise ValueError(f"--switch {spec!r}: expected N:ACTION[:STYLE], N a frame >= 0")
+    action, sep, style = rest.partition(":")
+    return int(frame), action, style if sep else None
 
 
 def load_trajectory(path: str) -> Trajectory:

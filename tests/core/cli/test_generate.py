@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from tedi_core.bvh import read_bvh, write_bvh
+from tedi_core.checkpoint import model_payload, save_checkpoint
 from tedi_core.cli.generate import main
 from tests.core.test_checkpoint import tiny_checkpoint
+from tests.server.conftest import tiny_conditioned_model
 from tests.synthetic import synthetic_clip
 
 
@@ -153,3 +155,76 @@ def test_bad_guides_and_trajectories_are_clear_errors(
     err = capsys.readouterr().err
     assert re.search(f"tedi-generate: error: .*{message}", err), err
     assert not (tmp_path / "x.npz").exists()
+
+
+def conditioned_checkpoint(path: Path) -> None:
+    """tests/server/conftest.py's tiny conditioned model (actions run, walk, wave; styles
+    happy, tired) as a checkpoint."""
+    model = tiny_conditioned_model()
+    payload = model_payload(
+        model.config,
+        model.skeleton,
+        model.normalizer,
+        model.network.state_dict(),
+        model.step,
+        model.metadata,
+    )
+    save_checkpoint(path, payload)
+
+
+def test_labels_and_switches_change_only_frames_sharing_the_buffer_with_them(
+    tmp_path: Path,
+) -> None:
+    conditioned_checkpoint(tmp_path / "m.pt")
+    walk = run_npz(tmp_path, "walk", "--action", "walk", "--style", "happy")["features"]
+    switched = run_npz(
+        tmp_path, "switched", "--action", "walk", "--style", "happy", "--switch", "30:run"
+    )["features"]
+    untouched = 30 - 16 + 1
+    np.testing.assert_array_equal(switched[:untouched], walk[:untouched])
+    assert not np.allclose(switched[30:], walk[30:])
+    # the style in force is kept: "30:run" is "30:run:happy", not "30:run:" (no style)
+    kept = run_npz(
+        tmp_path, "kept", "--action", "walk", "--style", "happy", "--switch", "30:run:happy"
+    )
+    np.testing.assert_array_equal(kept["features"], switched)
+    cleared = run_npz(
+        tmp_path, "cleared", "--action", "walk", "--style", "happy", "--switch", "30:run:"
+    )
+    assert not np.allclose(cleared["features"][30:], switched[30:])
+    guided = run_npz(tmp_path, "guided", "--action", "walk", "--style", "happy", "--guidance", "3")
+    assert not np.allclose(guided["features"], walk)
+    plain = run_npz(tmp_path, "plain")["features"]
+    assert not np.allclose(plain, walk)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--action", "fly"], "unknown action 'fly'; this model knows: run, walk, wave"),
+        (["--style", "grumpy"], "unknown style 'grumpy'; this model knows: happy, tired"),
+        (["--switch", "20:fly"], "unknown action 'fly'"),
+        (["--switch", "x:run"], "expected N:ACTION"),
+        (["--switch=-3:run"], "expected N:ACTION"),
+        (["--guidance", "-1"], "guidance must lie in"),
+        (["--guidance", "nan"], "guidance must lie in"),
+    ],
+)
+def test_bad_labels_are_clear_errors(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    conditioned_checkpoint(tmp_path / "m.pt")
+    args = ["--checkpoint", str(tmp_path / "m.pt"), "--frames", "10"]
+    assert main([*args, "--out", str(tmp_path / "x.npz"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tedi-generate: error: ") and message in err, err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_labels_for_an_unconditioned_model_are_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tiny_checkpoint(tmp_path / "m.pt")
+    args = ["--checkpoint", str(tmp_path / "m.pt"), "--frames", "10", "--action", "walk"]
+    assert main([*args, "--out", str(tmp_path / "x.npz")]) == 2
+    assert "this model is not conditioned" in capsys.readouterr().err
