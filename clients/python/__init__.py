@@ -7,6 +7,7 @@ Needs numpy, httpx, websockets and msgpack only (no torch). The protocol is docs
     with Client("http://127.0.0.1:8000") as client:
         session = client.create_session(seed=42)
         session.add_guide(Clip.file("wave.bvh"), frame=150)
+        session.set_labels(action="run")  # a conditioned model's (client.labels() lists them)
         for frame in session.frames(count=300):  # Frame: seq, t, root, rotations, contacts
             ...
         session.record("walk.bvh", count=300)
@@ -34,10 +35,14 @@ from tedi_client.errors import (
     Unauthorized,
 )
 from tedi_client.frames import Frame, Hello
-from tedi_client.inputs import Clip, Trajectory
+from tedi_client.inputs import KEEP, Clip, Trajectory
 from tedi_client.records import (
     ClipInfo,
     Guide,
+    LabelChange,
+    Labels,
+    LabelSet,
+    ModelLabels,
     PrimerSet,
     SessionInfo,
     SessionStatus,
@@ -49,6 +54,7 @@ from tedi_client.sync import Client, FrameIterator, Session
 
 __all__ = [
     "DEFAULT_URL",
+    "KEEP",
     "ApiError",
     "AsyncClient",
     "AsyncSession",
@@ -64,6 +70,10 @@ __all__ = [
     "Guide",
     "Hello",
     "Invalid",
+    "LabelChange",
+    "LabelSet",
+    "Labels",
+    "ModelLabels",
     "NotFound",
     "PrimerSet",
     "ServerUnreachable",

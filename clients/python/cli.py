@@ -1,9 +1,12 @@
 """tedi-client: record, watch and inspect the sessions of a TEDi Stream server.
 
     tedi-client record --seconds 20 --out walk.bvh --guide-clip wave@150 --fast
+    tedi-client record --seconds 20 --out run.bvh --action run --style happy --guidance 2
     tedi-client watch --seconds 10
     tedi-client clips
+    tedi-client labels
     tedi-client status SESSION_ID --token=TOKEN
+    tedi-client switch SESSION_ID --token=TOKEN --action walk --frame 300
 
 Tokens may begin with "-": pass them as --token=TOKEN, which is how this tool prints them.
 
@@ -28,7 +31,7 @@ from tedi_client.bvh import write_bvh
 from tedi_client.client import DEFAULT_URL
 from tedi_client.errors import Conflict, TediError
 from tedi_client.frames import Frame
-from tedi_client.inputs import Clip, Trajectory
+from tedi_client.inputs import KEEP, Clip, Trajectory
 from tedi_client.sync import Client, Session
 
 EXIT_ERROR = 2
@@ -90,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--token", required=True, help="the session's token (write --token=T: it may begin with -)"
     )
     status.set_defaults(run=_status)
+    labels = commands.add_parser(
+        "labels", help="list the action and style labels the server's model knows"
+    )
+    labels.add_argument("--json", action="store_true", help="print JSON")
+    labels.set_defaults(run=_labels)
+    _switch_parser(commands)
     return parser
 
 
@@ -101,6 +110,16 @@ def _new_session_options(p: argparse.ArgumentParser) -> None:
         default=1,
         metavar="S",
         help="frames per forward pass, one the model was trained for (default: %(default)s)",
+    )
+    p.add_argument(
+        "--action", metavar="NAME", help="action label of a new session (`labels` lists them)"
+    )
+    p.add_argument("--style", metavar="NAME", help="style label of a new session")
+    p.add_argument(
+        "--guidance",
+        type=float,
+        metavar="W",
+        help="classifier-free guidance scale of a new session, 0 to 10 (default: the model's)",
     )
 
 
@@ -174,6 +193,28 @@ def _watch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     p.set_defaults(run=_watch)
 
 
+def _switch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = commands.add_parser(
+        "switch",
+        help="change a running session's action, style or guidance",
+        description="Switch the labels of a session of a conditioned model. By default the "
+        "change reaches the frame the buffer takes in next, and the stream plans it over the "
+        "K frames before; --frame N makes it fully in force from session frame N (a frame "
+        "already generated is refused with the earliest one allowed). A label not given is "
+        "kept; an empty one (--style '') clears it. Prints from which frame the change holds.",
+    )
+    p.add_argument("session", metavar="ID", help="session id")
+    p.add_argument(
+        "--token", required=True, help="the session's token (write --token=T: it may begin with -)"
+    )
+    p.add_argument("--action", metavar="NAME", help="the new action ('': no label)")
+    p.add_argument("--style", metavar="NAME", help="the new style ('': no label)")
+    p.add_argument("--guidance", type=float, metavar="W", help="the new guidance scale, at once")
+    p.add_argument("--frame", type=int, metavar="N", help="session frame of the change")
+    p.add_argument("--json", action="store_true", help="print the answer as JSON")
+    p.set_defaults(run=_switch)
+
+
 def _at_frame(text: str) -> tuple[str, int]:
     name, at, frame = text.rpartition("@")
     if not at or not name or not frame.lstrip("-").isdigit():
@@ -215,7 +256,12 @@ def _record(client: Client, args: argparse.Namespace) -> int:
     if count < 1:
         raise InputError(f"--seconds {args.seconds} is less than one frame")
     session = client.create_session(
-        seed=args.seed, frames_per_step=args.frames_per_step, primer=steering.primer
+        seed=args.seed,
+        frames_per_step=args.frames_per_step,
+        primer=steering.primer,
+        action=args.action,
+        style=args.style,
+        guidance=args.guidance,
     )
     frames: list[Frame] = []
     try:
@@ -328,7 +374,13 @@ class Meter:
 def _watch(client: Client, args: argparse.Namespace) -> int:
     created = args.session is None
     if created:
-        session = client.create_session(seed=args.seed, frames_per_step=args.frames_per_step)
+        session = client.create_session(
+            seed=args.seed,
+            frames_per_step=args.frames_per_step,
+            action=args.action,
+            style=args.style,
+            guidance=args.guidance,
+        )
         print(f"watching --session {session.id} --token={session.token}", file=sys.stderr)
     else:
         session = client.session(args.session, args.token)
@@ -375,6 +427,39 @@ def _clips(client: Client, args: argparse.Namespace) -> int:
         width = max(len(c.name) for c in clips)
         for c in clips:
             print(f"{c.name:<{width}}  {c.frames:>6} frames  {c.seconds:>7.2f} s  {c.source}")
+    return 0
+
+
+def _labels(client: Client, args: argparse.Namespace) -> int:
+    labels = client.labels()
+    if args.json:
+        print(json.dumps(dataclasses.asdict(labels)))
+    elif not labels.conditioned:
+        print("this server's model takes no action or style labels")
+    else:
+        print(f"actions: {', '.join(labels.actions) or '(none)'}")
+        print(f"styles: {', '.join(labels.styles) or '(none)'}")
+        print(f"guidance: {labels.guidance:g} (default)")
+    return 0
+
+
+def _switch(client: Client, args: argparse.Namespace) -> int:
+    if args.action is None and args.style is None and args.guidance is None:
+        raise InputError("switch: give --action, --style or --guidance")
+    session = client.session(args.session, args.token)
+    out = session.set_labels(
+        action=KEEP if args.action is None else args.action or None,
+        style=KEEP if args.style is None else args.style or None,
+        guidance=args.guidance,
+        frame=args.frame,
+    )
+    if args.json:
+        print(json.dumps(dataclasses.asdict(out)))
+    else:
+        print(
+            f"action {out.action or '(none)'}, style {out.style or '(none)'}, guidance "
+            f"{out.guidance:g}: in force from frame {out.frame} (planned from {out.planned_from})"
+        )
     return 0
 
 

@@ -3,6 +3,7 @@
     async with AsyncClient("http://127.0.0.1:8000") as client:
         session = await client.create_session(seed=42, primer=Clip.file("walk.bvh"))
         guide = await session.add_guide(Clip.named("wave"), frame=150)  # guide.frames: 150..
+        switch = await session.set_labels(action="run")  # switch.frame: run from there on
         async for frame in session.frames(pace="fast", count=300):
             print(frame.seq, frame.root)
         await session.delete()
@@ -26,10 +27,12 @@ import httpx
 from tedi_client.bvh import write_bvh
 from tedi_client.errors import ServerUnreachable, api_error
 from tedi_client.frames import Frame, WireFormat
-from tedi_client.inputs import Clip, Trajectory
+from tedi_client.inputs import KEEP, Clip, LabelArg, Trajectory
 from tedi_client.records import (
     ClipInfo,
     Guide,
+    LabelSet,
+    ModelLabels,
     PrimerSet,
     SessionInfo,
     SessionStatus,
@@ -111,14 +114,29 @@ class AsyncClient:
     async def health(self) -> dict[str, Any]:
         return dict(await self.request("GET", "/healthz"))
 
+    async def labels(self) -> ModelLabels:
+        """GET /labels: the action and style names the model knows, and its default guidance."""
+        return ModelLabels.from_json(await self.request("GET", "/labels"))
+
     # -- sessions -------------------------------------------------------------------------------
     async def create_session(
-        self, *, seed: int | None = None, frames_per_step: int = 1, primer: Clip | None = None
+        self,
+        *,
+        seed: int | None = None,
+        frames_per_step: int = 1,
+        primer: Clip | None = None,
+        action: str | None = None,
+        style: str | None = None,
+        guidance: float | None = None,
     ) -> AsyncSession:
-        """A new session: from `primer` if given, with a drawn seed unless one is given."""
+        """A new session: from `primer` if given, with a drawn seed unless one is given.
+
+        `action`, `style` (names from labels()) and `guidance` need a conditioned model
+        (Conflict otherwise); unknown names raise Invalid, whose message lists the known ones.
+        """
         body: dict[str, Any] = {"frames_per_step": frames_per_step}
-        if seed is not None:
-            body["seed"] = seed
+        optional = {"seed": seed, "action": action, "style": style, "guidance": guidance}
+        body.update({k: v for k, v in optional.items() if v is not None})
         if primer is not None:
             body["primer"] = primer.body
         return self._created(await self.request("POST", "/sessions", body=body, api_key=True))
@@ -206,6 +224,35 @@ class AsyncSession:
     async def set_trajectory(self, trajectory: Trajectory) -> TrajectorySpan:
         """Steer the root along `trajectory`; Conflict (409) says the earliest frame."""
         return TrajectorySpan.from_json(await self._call("POST", "/trajectory", trajectory.body()))
+
+    async def set_labels(
+        self,
+        *,
+        action: LabelArg = KEEP,
+        style: LabelArg = KEEP,
+        guidance: float | None = None,
+        frame: int | None = None,
+    ) -> LabelSet:
+        """Switch the action and/or style (KEEP: as in force at that frame; None: no label)
+        from session frame `frame` on (None: the next frame the buffer takes in, which plans
+        the change over K frames), and/or set the guidance scale (at once).
+
+        LabelSet.frame: the first frame fully under the new labels. Conflict (409): the model
+        takes no labels, or `frame` has been generated (`earliest_frame`); Invalid (422): an
+        unknown name, a guidance outside [0, 10].
+        """
+        body: dict[str, Any] = {}
+        if action is not KEEP:
+            body["action"] = action
+        if style is not KEEP:
+            body["style"] = style
+        if guidance is not None:
+            if not math.isfinite(guidance):
+                raise ValueError(f"guidance must be a finite number, got {guidance}")
+            body["guidance"] = guidance
+        if frame is not None:
+            body["frame"] = int(frame)
+        return LabelSet.from_json(await self._call("PUT", "/labels", body))
 
     def frames(
         self,

@@ -8,6 +8,8 @@ A frame is one instant of a session's motion. J joints, in GET /skeleton order:
     rotations  (J, 4) every joint's local rotation, unit quaternions (w, x, y, z)
     contacts   (4,) foot contact labels in [0, 1], in the skeleton's `contacts` order
     positions  (J, 3) global joint positions, only when the stream was opened with positions
+    action     the action label the frame was made with, and `style` its style (None: no
+               label, or a model that takes none)
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ class Frame:
     contacts: np.ndarray  # (4,) float32
     positions: np.ndarray | None  # (J, 3) float32, or None
     received: float  # time.monotonic() when the message was decoded
+    action: str | None = None
+    style: str | None = None
 
     @classmethod
     def from_message(cls, msg: dict[str, Any], received: float) -> Frame:
@@ -45,6 +49,8 @@ class Frame:
             if positions is None
             else np.asarray(positions, dtype=np.float32).reshape(-1, 3),
             received=received,
+            action=msg.get("action"),
+            style=msg.get("style"),
         )
 
 

@@ -1,4 +1,4 @@
-"""What a client sends to steer a session: clips (primers, guides) and trajectories.
+"""What a client sends to steer a session: clips (primers, guides), trajectories, labels.
 
 A `Clip` is motion given one of the ways the server takes it (docs/protocol.md, "motion
 input"): a clip's name from GET /clips, BVH text of the model's skeleton (read here from a file
@@ -7,16 +7,25 @@ when given a path), or frames in the stream's own format.
 
 from __future__ import annotations
 
+import enum
 import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from tedi_client.frames import Frame
+
+
+class _Keep(enum.Enum):
+    KEEP = "keep"
+
+
+KEEP = _Keep.KEEP  # set_labels: leave this label as it is in force (None clears it)
+LabelArg = str | None | Literal[_Keep.KEEP]
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,72 @@ class SessionInfo:
 
 
 @dataclass(frozen=True)
+class ModelLabels:
+    """GET /labels: the action and style names the server's model knows."""
+
+    conditioned: bool  # False: the model takes no labels (set_labels raises Conflict)
+    actions: tuple[str, ...]
+    styles: tuple[str, ...]
+    guidance: float  # the default classifier-free guidance scale
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ModelLabels:
+        return cls(
+            bool(data["conditioned"]),
+            tuple(str(a) for a in data["actions"]),
+            tuple(str(s) for s in data["styles"]),
+            float(data["guidance"]),
+        )
+
+
+@dataclass(frozen=True)
+class Labels:
+    """An action and a style label (None: no label)."""
+
+    action: str | None
+    style: str | None
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Labels:
+        return cls(data.get("action"), data.get("style"))
+
+
+@dataclass(frozen=True)
+class LabelChange:
+    """A planned change: frames from seq `frame` on carry these labels."""
+
+    frame: int
+    action: str | None
+    style: str | None
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> LabelChange:
+        return cls(int(data["frame"]), data.get("action"), data.get("style"))
+
+
+@dataclass(frozen=True)
+class LabelSet:
+    """PUT /sessions/{id}/labels: the labels are fully in force from seq `frame` on; frames
+    from `planned_from` on may differ from before (they share the buffer with the change)."""
+
+    frame: int
+    planned_from: int
+    action: str | None
+    style: str | None
+    guidance: float
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> LabelSet:
+        return cls(
+            int(data["frame"]),
+            int(data["planned_from"]),
+            data.get("action"),
+            data.get("style"),
+            float(data["guidance"]),
+        )
+
+
+@dataclass(frozen=True)
 class SessionStatus:
     """GET /sessions/{id}."""
 
@@ -138,10 +204,13 @@ class SessionStatus:
     trajectory: TrajectorySpan | None
     primer: str | None
     idle_s: float
+    labels: Labels | None = None  # in force at next_seq; None: the model takes no labels
+    planned: tuple[LabelChange, ...] = ()  # later frames where the labels change
+    guidance: float | None = None  # the session's guidance scale (None: no labels)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionStatus:
-        traj = data.get("trajectory")
+        traj, labels, guidance = data.get("trajectory"), data.get("labels"), data.get("guidance")
         return cls(
             id=str(data["id"]),
             seed=int(data["seed"]),
@@ -156,6 +225,9 @@ class SessionStatus:
             trajectory=None if traj is None else TrajectorySpan.from_json(traj),
             primer=data.get("primer"),
             idle_s=float(data["idle_s"]),
+            labels=None if labels is None else Labels.from_json(labels),
+            planned=tuple(LabelChange.from_json(p) for p in data.get("planned", [])),
+            guidance=None if guidance is None else float(guidance),
         )
 
 

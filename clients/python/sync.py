@@ -20,10 +20,12 @@ from typing import Any, TypeVar
 
 from tedi_client.client import DEFAULT_URL, AsyncClient, AsyncSession
 from tedi_client.frames import Frame, Hello, WireFormat
-from tedi_client.inputs import Clip, Trajectory
+from tedi_client.inputs import KEEP, Clip, LabelArg, Trajectory
 from tedi_client.records import (
     ClipInfo,
     Guide,
+    LabelSet,
+    ModelLabels,
     PrimerSet,
     SessionInfo,
     SessionStatus,
@@ -113,10 +115,27 @@ class Client:
     def health(self) -> dict[str, Any]:
         return self._loop.run(self.aio.health())
 
+    def labels(self) -> ModelLabels:
+        return self._loop.run(self.aio.labels())
+
     def create_session(
-        self, *, seed: int | None = None, frames_per_step: int = 1, primer: Clip | None = None
+        self,
+        *,
+        seed: int | None = None,
+        frames_per_step: int = 1,
+        primer: Clip | None = None,
+        action: str | None = None,
+        style: str | None = None,
+        guidance: float | None = None,
     ) -> Session:
-        coro = self.aio.create_session(seed=seed, frames_per_step=frames_per_step, primer=primer)
+        coro = self.aio.create_session(
+            seed=seed,
+            frames_per_step=frames_per_step,
+            primer=primer,
+            action=action,
+            style=style,
+            guidance=guidance,
+        )
         return Session(self._loop, self._loop.run(coro))
 
     def restore_session(self, snapshot: dict[str, Any]) -> Session:
@@ -173,6 +192,17 @@ class Session:
 
     def set_trajectory(self, trajectory: Trajectory) -> TrajectorySpan:
         return self._loop.run(self.aio.set_trajectory(trajectory))
+
+    def set_labels(
+        self,
+        *,
+        action: LabelArg = KEEP,
+        style: LabelArg = KEEP,
+        guidance: float | None = None,
+        frame: int | None = None,
+    ) -> LabelSet:
+        coro = self.aio.set_labels(action=action, style=style, guidance=guidance, frame=frame)
+        return self._loop.run(coro)
 
     def frames(
         self,
