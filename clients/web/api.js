@@ -57,6 +57,10 @@ export class Api {
     return this.request("GET", "/clips", undefined, { auth: false });
   }
 
+  labels() {
+    return this.request("GET", "/labels", undefined, { auth: false });
+  }
+
   createSession(body) {
     const headers = this.apiKey ? { "X-API-Key": this.apiKey } : {};
     return this.request("POST", "/sessions", body, { auth: false, headers });
@@ -85,6 +89,11 @@ export class Api {
 
   setTrajectory(id, start, xz) {
     return this.request("POST", `/sessions/${id}/trajectory`, { start, xz });
+  }
+
+  /** body: {action, style, guidance, frame}, each optional; action/style null: no label. */
+  setLabels(id, body) {
+    return this.request("PUT", `/sessions/${id}/labels`, body);
   }
 
   /** The WebSocket URL of a session's stream; the token rides in the query (browsers). */

@@ -1,5 +1,6 @@
 // The TEDi Stream browser viewer: one session's stream drawn live, and the controls that steer
-// it (primer, guide, path). Served by tedi-serve at /viewer/; talks to the same origin.
+// it (primer, guide, path, and a conditioned model's action, style and guidance). Served by
+// tedi-serve at /viewer/; talks to the same origin.
 //
 // Query parameters: ?autostart=1 starts a session on load; ?session=ID&token=T watches an
 // existing session (another client's, e.g. a game's) without owning it.
@@ -41,6 +42,8 @@ class Viewer {
     this.jumpAt = null; // seq where a new primer starts: the root jumps there
     this.guides = new Map(); // id -> GuideOut
     this.trajectory = null; // {start, last}
+    this.labels = null; // GET /labels: {conditioned, actions, styles, guidance}
+    this.switched = null; // the last PUT labels answer: {frame, planned_from, action, style}
     this.draft = []; // the path being drawn, [[x, z], ...]
     this.drawing = false;
     this.errors = [];
@@ -68,6 +71,7 @@ class Viewer {
     $("fps-step").replaceChildren(...skeleton.frames_per_step.map((s) => new Option(String(s), String(s))));
     $("path-speed").value = String(Math.max(1, Math.round((this.rig.size * 0.7) / 10) * 10));
     await this.loadClips();
+    await this.loadLabels();
     this.ready = true;
     this.updateControls();
     requestAnimationFrame((t) => this.tick(t));
@@ -89,6 +93,7 @@ class Viewer {
     on("path-draw", "click", "path", async () => this.toggleDrawing());
     on("path-send", "click", "POST trajectory", () => this.sendPath());
     on("path-clear", "click", "path", async () => this.clearPath());
+    on("labels-send", "click", "PUT labels", () => this.sendLabels());
     for (const id of ["primer-file", "guide-file", "guide-clip"])
       $(id).addEventListener("change", () => this.updateControls());
     $("follow").addEventListener("change", (e) => this.stage && (this.stage.following = e.target.checked));
@@ -119,11 +124,38 @@ class Viewer {
     this.updateControls();
   }
 
+  async loadLabels() {
+    try {
+      this.labels = await this.api.labels();
+    } catch (err) {
+      this.report(describe("GET /labels", err));
+      this.labels = { conditioned: false, actions: [], styles: [], guidance: 1 };
+    }
+    const options = (names) => [new Option("(none)", ""), ...names.map((n) => new Option(n, n))];
+    $("label-action").replaceChildren(...options(this.labels.actions));
+    $("label-style").replaceChildren(...options(this.labels.styles));
+    $("label-guidance").value = String(this.labels.guidance);
+    $("labels-note").hidden = this.labels.conditioned;
+  }
+
+  /** The drop-downs' labels and the guidance, as request fields ("(none)" is null). */
+  chosenLabels() {
+    const guidance = Number($("label-guidance").value);
+    if ($("label-guidance").value === "" || !(guidance >= 0 && guidance <= 10))
+      throw new Error("the guidance must be a number from 0 to 10");
+    return {
+      action: $("label-action").value || null,
+      style: $("label-style").value || null,
+      guidance,
+    };
+  }
+
   // -- the session ------------------------------------------------------------------------
   async startSession() {
     await this.endSession();
     const body = { frames_per_step: Number($("fps-step").value) };
     if ($("seed").value !== "") body.seed = Number($("seed").value);
+    if (this.labels.conditioned) Object.assign(body, this.chosenLabels());
     this.api.apiKey = $("api-key").value || null;
     this.attach(await this.api.createSession(body), true);
   }
@@ -136,6 +168,7 @@ class Viewer {
     this.snap = true;
     this.guides.clear();
     this.trajectory = null;
+    this.switched = null;
     this.stage.clearTrail();
     this.stage.showSent([]);
     this.stream = new FrameStream(this.api, created.stream, {
@@ -253,6 +286,16 @@ class Viewer {
     this.notice(`path of ${xz.length} frames at ${speed} units/s: seq ${out.start}–${out.last}`);
   }
 
+  /** Switch to the drop-downs' labels from the next frame the buffer takes in (the server
+   * plans the change over the buffer's frames before it), and the guidance at once. */
+  async sendLabels() {
+    const out = await this.api.setLabels(this.session.id, this.chosenLabels());
+    this.switched = out;
+    const name = (v) => v || "(none)";
+    const labels = `${name(out.action)} / ${name(out.style)}, guidance ${out.guidance}`;
+    this.notice(`labels ${labels}: from seq ${out.frame} (planned from ${out.planned_from})`);
+  }
+
   clearPath() {
     this.drawing = false;
     this.draft = [];
@@ -299,6 +342,12 @@ class Viewer {
       lastClose: s.lastClose || null,
       guides: [...this.guides.values()],
       trajectory: this.trajectory,
+      conditioned: this.labels ? this.labels.conditioned : false,
+      labels:
+        this.latest && "action" in this.latest
+          ? { action: this.latest.action, style: this.latest.style }
+          : null,
+      switched: this.switched,
       errors: [...this.errors],
       characterBox:
         this.rig && this.rig.posed
@@ -325,6 +374,15 @@ class Viewer {
     $("stat-contacts").textContent = c ? `L ${c[0]}${c[1]}  R ${c[2]}${c[3]}` : "-";
     $("stat-guide").textContent = this.guideText(st.seq);
     $("stat-path").textContent = this.pathText(st.seq);
+    $("stat-labels").textContent = this.labelsText(st);
+  }
+
+  labelsText(st) {
+    if (!st.labels) return st.conditioned ? "-" : "none (the model takes no labels)";
+    const now = `${st.labels.action || "(none)"} / ${st.labels.style || "(none)"}`;
+    const next = st.switched;
+    if (!next || st.seq >= next.frame) return now;
+    return `${now}, switching in ${((next.frame - st.seq) / this.fps).toFixed(1)} s`;
   }
 
   guideText(seq) {
@@ -358,6 +416,9 @@ class Viewer {
     $("path-draw").setAttribute("aria-pressed", String(this.drawing));
     $("path-send").disabled = !live || this.draft.length < 2;
     $("path-hint").hidden = !this.drawing;
+    const labelled = this.ready && this.labels.conditioned;
+    for (const id of ["label-action", "label-style", "label-guidance"]) $(id).disabled = !labelled;
+    $("labels-send").disabled = !live || !labelled;
   }
 
   report(text) {

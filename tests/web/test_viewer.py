@@ -24,7 +24,7 @@ from tedi_core.checkpoint import load_model
 from tedi_server.app import create_app
 from tedi_server.frames import decode_message
 from tedi_server.settings import Settings
-from tests.server.conftest import LiveServer, make_server, run_server
+from tests.server.conftest import LiveServer, make_server, run_server, tiny_conditioned_model
 from tests.synthetic import synthetic_clip
 from tests.web.browser import Chromium, Page, find_chromium
 
@@ -39,6 +39,11 @@ PAD = 24  # CSS pixels around the character's joints: bones and joint spheres ha
 @pytest.fixture(scope="module")
 def live() -> Iterator[LiveServer]:
     yield from make_server()
+
+
+@pytest.fixture(scope="module")
+def conditioned() -> Iterator[LiveServer]:
+    yield from make_server(tiny_conditioned_model(guidance=1.5))
 
 
 @pytest.fixture(scope="module")
@@ -195,3 +200,58 @@ def test_rig_puts_every_joint_where_the_server_fk_puts_it(browser: Chromium, bun
         assert tab.console_errors() == []
     finally:
         tab.close()
+
+
+def choose(page: Page, select: str, value: str) -> None:
+    page.evaluate(
+        f"""(() => {{
+            const el = document.querySelector({json.dumps(select)});
+            el.value = {json.dumps(value)};
+            el.dispatchEvent(new Event("change"));
+        }})()"""
+    )
+
+
+def test_viewer_switches_labels_with_its_two_drop_downs(
+    browser: Chromium, conditioned: LiveServer
+) -> None:
+    tab = open_viewer(browser, conditioned.url)
+    try:
+        options = "(id) => [...document.getElementById(id).options].map((o) => o.value)"
+        assert tab.evaluate(f"({options})('label-action')") == ["", "run", "walk", "wave"]
+        assert tab.evaluate(f"({options})('label-style')") == ["", "happy", "tired"]
+        assert tab.evaluate("document.getElementById('label-guidance').value") == "1.5"
+        assert tab.evaluate("document.getElementById('labels-note').hidden") is True
+        choose(tab, "#label-action", "walk")
+        tab.click("#start")
+        stats = tab.wait_for(f"{STATS}.frames >= 10 && {STATS}", timeout=30)
+        assert stats["labels"] == {"action": "walk", "style": None}
+        sid = stats["session"]
+        choose(tab, "#label-action", "run")
+        choose(tab, "#label-style", "tired")
+        tab.evaluate("document.getElementById('label-guidance').value = '2'")
+        tab.click("#labels-send")
+        switched = tab.wait_for(f"{STATS}.switched", timeout=10)
+        assert (switched["action"], switched["style"], switched["guidance"]) == ("run", "tired", 2)
+        assert switched["frame"] > stats["seq"]
+        tab.wait_for(f"{STATS}.seq >= {switched['frame']}", timeout=30)
+        assert tab.evaluate(f"{STATS}.labels") == {"action": "run", "style": "tired"}
+        hud = "document.getElementById('stat-labels').innerText"
+        tab.wait_for(f"{hud} === 'run / tired'", timeout=5)  # the HUD shows it within 0.1 s
+        messages = tab.evaluate("document.getElementById('messages').innerText")
+        assert f"from seq {switched['frame']}" in messages
+        token = tab.evaluate("window.tediViewer.api.token")
+        status = conditioned.http.get(f"/sessions/{sid}", params={"token": token}).json()
+        assert status["guidance"] == 2.0
+        assert tab.console_errors() == [] and tab.evaluate(f"{STATS}.errors") == []
+        tab.click("#end")
+    finally:
+        tab.close()
+
+
+def test_viewer_disables_the_label_controls_for_an_unconditioned_model(page: Page) -> None:
+    for id_ in ("label-action", "label-style", "label-guidance", "labels-send"):
+        assert page.evaluate(f"document.getElementById('{id_}').disabled") is True, id_
+    assert page.evaluate("document.getElementById('labels-note').hidden") is False
+    assert page.evaluate(f"{STATS}.labels") is None
+    page.wait_for("document.getElementById('stat-labels').innerText.includes('no labels')", 5)
