@@ -186,6 +186,8 @@ class Trainer:
         self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
         self.top_joints = [j for j, p in enumerate(skel.parents) if p < 0]
         init = read_checkpoint(train_cfg.init) if train_cfg.init else None
+        # a warm start keeps the sampling advice of the model it starts from (RollingSampler)
+        self.sampling = dict(init["metadata"].get("sampling", {})) if init else {}
         self.normalizer = (
             Normalizer.from_dict(init["normalizer"]) if init else self._fit_normalizer()
         )
@@ -464,6 +466,7 @@ class Trainer:
             "train_config": self.cfg.to_dict(),
             "data_root": self.corpus.root,
             "clips": len(self.corpus.clips),
+            **({"sampling": self.sampling} if self.sampling else {}),
         }
         payload = model_payload(
             self.model_cfg, self.corpus.skeleton, self.normalizer, self.ema.weights, self.step, meta

@@ -78,8 +78,34 @@ read against.
 """
 
 
+KEPT_START = "<!-- kept: written by bench/labels.py -->"  # a section tedi-eval report keeps
+KEPT_END = "<!-- end kept -->"
+
+
+def kept_section(path: Path) -> list[str]:
+    """The lines of `path` between KEPT_START and KEPT_END (inclusive), [] if none."""
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    if KEPT_START not in lines or KEPT_END not in lines:
+        return []
+    return lines[lines.index(KEPT_START) : lines.index(KEPT_END) + 1]
+
+
+def replace_kept_section(path: Path, section: list[str]) -> None:
+    """Write `section` (without markers) into `path` between the markers, before the metric
+    definitions, replacing what was there."""
+    lines = path.read_text().splitlines()
+    if KEPT_START in lines and KEPT_END in lines:
+        del lines[lines.index(KEPT_START) : lines.index(KEPT_END) + 1]
+    at = lines.index("## Metric definitions") if "## Metric definitions" in lines else len(lines)
+    lines[at:at] = [KEPT_START, *section, KEPT_END, ""]
+    path.write_text("\n".join(lines) + "\n")
+
+
 def write_markdown(report: dict[str, Any], path: Path) -> None:
     rows = report["rows"]
+    kept = kept_section(path)
     lines = [
         "# Evaluation: TEDi against fixed-window outpainting, its ablation and real data",
         "",
@@ -130,6 +156,7 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         "The first draws one level per window for every sample (standard DDPM, every frame at the",
         "same level); the second only ever sees the inference staircases (the paper's ablation).",
         "",
+        *([*kept, ""] if kept else []),
         DEFINITIONS,
     ]
     path.write_text("\n".join(lines) + "\n")

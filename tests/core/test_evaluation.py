@@ -226,3 +226,22 @@ def test_metrics_cli_refuses_an_empty_folder_with_a_clear_error(
     code = eval_cli.main(["metrics", "--generated", str(tmp_path), "--reference", str(tmp_path)])
     assert code == 2
     assert "no .bvh files" in capsys.readouterr().err
+
+
+def test_a_kept_section_is_replaced_in_place_before_the_definitions(tmp_path: Path) -> None:
+    from tedi_core.evaluation.markdown import (
+        KEPT_END,
+        KEPT_START,
+        kept_section,
+        replace_kept_section,
+    )
+
+    page = tmp_path / "evaluation.md"
+    page.write_text("# Evaluation\n\n## Main table\n\n## Metric definitions\n\ntext\n")
+    assert kept_section(page) == []
+    replace_kept_section(page, ["## Labels", "first"])
+    replace_kept_section(page, ["## Labels", "second"])
+    lines = page.read_text().splitlines()
+    assert lines.count(KEPT_START) == 1 and "first" not in lines
+    assert kept_section(page) == [KEPT_START, "## Labels", "second", KEPT_END]
+    assert lines.index(KEPT_END) < lines.index("## Metric definitions")

@@ -9,10 +9,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from tedi_core.checkpoint import load_model
+from tedi_core.checkpoint import load_model, read_checkpoint, save_checkpoint
 from tedi_core.config import ModelConfig, TrainConfig, read_config
 from tedi_core.dataset import load_corpus
 from tedi_core.distributed import DistInfo
+from tedi_core.labels import Vocabulary
 from tedi_core.schedule import staircase
 from tedi_core.train import Trainer, lr_factor, sample_training_levels
 from tests.synthetic import write_corpus
@@ -151,3 +152,42 @@ def test_torchrun_with_two_processes_keeps_replicas_identical(
     digests = (out / "replicas.txt").read_text().split("\n")[:2]
     assert len(digests) == 2 and digests[0].split(": ")[1] == digests[1].split(": ")[1]
     assert load_model(out / "model.pt").step == 3
+
+
+def test_a_conditioned_warm_start_begins_as_the_model_it_starts_from(
+    run_setup: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """Labels from the clips' .json, zero label tables at step 0, sampling advice kept, and
+    trained label tables that change the output after a few steps."""
+    data, config = run_setup
+    first = tmp_path / "first"
+    trainer(data, config, first, steps=2).run()
+    advised = {"temperature": 1.25, "smoothing": 3}
+    payload = read_checkpoint(first / "model.pt")
+    payload["metadata"]["sampling"] = advised
+    save_checkpoint(first / "model.pt", payload)
+    conditioned = tmp_path / "conditioned.toml"
+    conditioned.write_text(TINY.replace("[unet]", "conditioned = true\n[unet]"))
+    corpus = load_corpus(data, cache_dir=tmp_path / "cache", progress=False)
+    train_ids, _ = corpus.split(0.3)
+    vocab = Vocabulary.from_clip_labels(corpus.clips[i].labels for i in train_ids)
+    assert vocab.actions == ("walk",) and set(vocab.styles) <= {"s0", "s1", "s2"}
+    model_cfg, train_cfg = read_config(conditioned, channels=49, vocabulary=vocab)
+    train_cfg = TrainConfig(**{**train_cfg.to_dict(), "steps": 6, "init": str(first / "model.pt")})
+    warm = Trainer(
+        corpus, model_cfg, train_cfg, tmp_path / "warm", DistInfo(), torch.device("cpu"), False
+    )
+    before = load_model(first / "model.pt")
+    x = torch.randn(2, 49, 16)
+    levels = staircase(16, 1)[None].expand(2, 16)
+    labels = torch.ones(2, 2, 16, dtype=torch.long)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            warm.network(x, levels, labels=labels), before.network(x, levels), rtol=0, atol=0
+        )
+    warm.run()
+    after = load_model(tmp_path / "warm" / "model.pt")
+    assert after.config.vocabulary == vocab and after.metadata["sampling"] == advised
+    with torch.no_grad():
+        with_labels = after.network(x, levels, labels=labels)
+        assert not torch.allclose(with_labels, after.network(x, levels))
