@@ -161,6 +161,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         warmup_steps=settings.warmup_steps,
         foot_lock=FootLockConfig() if settings.foot_lock else None,
         precision=settings.precision,
+        warm_pool=settings.warm_pool,
     )
     state = ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 
@@ -295,9 +296,17 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                     settings.max_primer_frames,
                     "primer",
                 )
-            stream, controller = await _new_stream(
-                engine, seed, body.frames_per_step, primer, ids, body.guidance
+            pooled = (
+                engine.take_warm(body.frames_per_step)
+                if body.seed is None and primer is None and ids is None and body.guidance is None
+                else None
             )
+            if pooled is not None:
+                seed, stream, controller = pooled
+            else:
+                stream, controller = await _new_stream(
+                    engine, seed, body.frames_per_step, primer, ids, body.guidance
+                )
             session = Session(
                 session_id,
                 seed,

@@ -100,12 +100,15 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 async def _client(
-    url: str, ws_url: str, pace: str, seconds: float, seed: int, s: int, log: ClientLog
+    url: str, ws_url: str, pace: str, seconds: float, seed: int | None, s: int, log: ClientLog
 ) -> None:
     try:
         async with httpx.AsyncClient(base_url=url, timeout=30) as http:
             log.created = time.perf_counter()
-            r = await http.post("/sessions", json={"seed": seed, "frames_per_step": s})
+            body: dict[str, int] = {"frames_per_step": s}
+            if seed is not None:  # a seeded session warms from scratch (no warm pool)
+                body["seed"] = seed
+            r = await http.post("/sessions", json=body)
             r.raise_for_status()
             made = r.json()
             stream = f"{ws_url}{made['stream']}?token={made['token']}&pace={pace}"
@@ -126,11 +129,16 @@ async def _client(
         log.error = f"{type(err).__name__}: {err}"
 
 
-async def _phase(url: str, sessions: int, pace: str, seconds: float, s: int) -> list[ClientLog]:
+async def _phase(
+    url: str, sessions: int, pace: str, seconds: float, s: int, seeded: bool
+) -> list[ClientLog]:
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
     await asyncio.gather(
-        *(_client(url, ws_url, pace, seconds, i, s, log) for i, log in enumerate(logs))
+        *(
+            _client(url, ws_url, pace, seconds, i if seeded else None, s, log)
+            for i, log in enumerate(logs)
+        )
     )
     return logs
 
@@ -151,7 +159,10 @@ def bench_server(
     fast_seconds: float = 5.0,
     log: Any = print,
     frames_per_step: int = 1,
+    seeded: bool = False,
 ) -> dict[str, Any]:
+    """Clients create their sessions as a game would, with no seed (so from the server's warm
+    pool, engine.py), or with `seeded` each with its own seed (warmed from scratch)."""
     if sessions < 1 or seconds <= 0:
         raise ValueError("--sessions and --seconds must be positive")
     env = {"TEDI_MAX_SESSIONS": os.environ.get("TEDI_MAX_SESSIONS", str(max(64, 2 * sessions)))}
@@ -166,6 +177,7 @@ def bench_server(
             threads,
             log,
             frames_per_step,
+            seeded,
         )
     errors = [x.error for x in realtime + fast if x.error]
     if errors:
@@ -195,6 +207,7 @@ def bench_server(
         "device": Settings().device,
         "precision": Settings().precision,
         "frames_per_step": frames_per_step,
+        "seeded": seeded,
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
         "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
@@ -232,6 +245,7 @@ def _measure(
     threads: int,
     log: Any,
     s: int,
+    seeded: bool,
 ) -> tuple[
     float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
 ]:
@@ -248,9 +262,9 @@ def _measure(
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
-        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s))
+        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s, seeded))
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
-    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s))
+    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s, seeded))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
     return raw_fps, realtime, fast, cpu, (idle_rss, peak.peak)

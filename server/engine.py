@@ -7,15 +7,26 @@ frames and appends them to the sessions' rings. The event loop is told through
 `call_soon_threadsafe`, so it is never blocked by the model. Sessions join and leave between
 ticks; the lock is held for a whole tick and by every request that changes a stream (in a
 worker thread: the event loop never waits for it).
+
+Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
+of new sessions shares those passes with every other session: on the 2-core CPU eight sessions
+created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
+engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase, each
+from a fresh random seed, and a session created with no seed, primer or labels takes one
+(`take_warm`): its first frame is one step away. A pooled stream is the stream a session
+created with its seed would have, up to float rounding (the pool warms streams in batches, and
+the CPU kernels may round a batch differently from a single stream), so the seed a session
+reports still reproduces its motion.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import secrets
 import threading
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -46,6 +57,7 @@ class Engine:
         warmup_steps: int = 4,
         foot_lock: FootLockConfig | None = None,
         precision: Precision = "float32",
+        warm_pool: int = 0,
     ) -> None:
         self.model = model
         self.metrics = metrics
@@ -70,6 +82,9 @@ class Engine:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.ticks = 0
         self.frames_total = 0
+        self.warm_pool = warm_pool  # warmed streams kept per frames-per-step (0: none)
+        self._pool: dict[int, deque[tuple[int, Stream]]] = {s: deque() for s in self.samplers}
+        self._warming: list[tuple[int, int, Stream]] = []  # (s, seed, stream) being warmed
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -112,6 +127,43 @@ class Engine:
         controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
         return stream, controller
 
+    def take_warm(self, s: int) -> tuple[int, Stream, Controller] | None:
+        """A pooled stream already at the staircase, with its seed; None if the pool is empty.
+        (deque.popleft is atomic: the event loop takes while the engine thread refills.)"""
+        try:
+            seed, stream = self._pool[s].popleft()
+        except IndexError:
+            return None
+        self.wake()  # refill when idle
+        return seed, stream, Controller(self.samplers[s], stream, None)
+
+    def _refill_pool(self) -> bool:
+        """One warm-up step of new streams for the emptiest pool; False if every pool is full.
+
+        Pooled streams are the engine thread's alone until taken, so no lock is needed, and a
+        step at a time lets a tick in between: refilling never delays a session's frames by
+        more than one forward pass."""
+        if not self._warming:
+            s, pool = min(self._pool.items(), key=lambda item: len(item[1]))
+            missing = self.warm_pool - len(pool)
+            if missing <= 0:
+                return False
+            seeds = [secrets.randbelow(2**63) for _ in range(missing)]
+            with torch.inference_mode():
+                starts = [
+                    self.samplers[s].start(x, warmup_stride=self.warmup_stride[s]) for x in seeds
+                ]
+            self._warming = [(s, x, st) for x, st in zip(seeds, starts, strict=True)]
+        s = self._warming[0][0]
+        sampler = self.samplers[s]
+        streams = [st for _, _, st in self._warming]
+        if sampler.warmup_steps(streams[0]) > 0:
+            sampler.step(streams)
+        if sampler.warmup_steps(streams[0]) == 0:
+            self._pool[s].extend((x, st) for _, x, st in self._warming)
+            self._warming = []
+        return True
+
     def new_foot_lock(self, state: dict[str, Any] | None = None) -> FootLock | None:
         """A session's foot lock (from a snapshot's `state`); None when off or legless."""
         return foot_lock_for(self.model.skeleton, self.foot_lock, state)
@@ -150,8 +202,20 @@ class Engine:
                 self.metrics.engine_errors.inc()
                 time.sleep(0.05)
                 continue
-            if not worked:
+            if not worked and not self._refill_idle():
                 self._wake.wait(timeout=0.05)
+
+    def _refill_idle(self) -> bool:
+        """Refill the warm pool while no session wants frames; True if it did some work."""
+        if not self.warm_pool:
+            return False
+        try:
+            return self._refill_pool()
+        except Exception:
+            self._warming = []
+            log.exception("warming pooled streams failed")
+            self.metrics.engine_errors.inc()
+            return False
 
     def tick(self) -> bool:
         """One batched step of the sessions below their lookahead; False if none was due.

@@ -68,6 +68,14 @@ class Settings(BaseSettings):
     warmup_steps: int = Field(
         4, ge=1, description="forward passes that lower a new session's buffer to the staircase"
     )
+    warm_pool: int = Field(
+        8,
+        ge=0,
+        le=256,
+        description="streams per frames-per-step kept warmed to the staircase while the engine "
+        "is idle: a session created with no seed, primer or labels takes one and gets its first "
+        "frame a step later (0: off)",
+    )
     max_upload_bytes: int = Field(
         4 * 1024 * 1024, ge=1024, description="largest request body (413 beyond)"
     )

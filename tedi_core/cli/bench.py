@@ -132,6 +132,12 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p.add_argument(
         "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
     )
+    p.add_argument(
+        "--seeded",
+        action="store_true",
+        help="clients send a seed, so sessions warm up from scratch instead of coming from the "
+        "server's warm pool (TEDI_WARM_POOL) as a client's unseeded sessions do",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
 
@@ -195,6 +201,7 @@ def _run_server(args: argparse.Namespace) -> int:
         args.fast_seconds,
         log=lambda m: print(m, file=sys.stderr, flush=True),
         frames_per_step=args.frames_per_step,
+        seeded=args.seeded,
     )
     if args.json:
         print(json.dumps(report, indent=2))
