@@ -8,6 +8,13 @@ frames and appends them to the sessions' rings. The event loop is told through
 ticks; the lock is held for a whole tick and by every request that changes a stream (in a
 worker thread: the event loop never waits for it).
 
+Decoding overlaps stepping. The popped frames of a batch are decoded (features to rotations,
+positions, the foot lock) by one decoder thread while the engine thread runs the next forward
+pass: the network's kernels release the GIL, so on two cores the decoding is nearly free
+(before, it was 8% of the engine thread's time with 8 sessions). One batch is in flight at a
+time, in order; `Session.in_flight` counts its frames, so the lookahead is not overrun, and
+`locked` waits for it first, so a request always sees a session's frames and stream agree.
+
 Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
 of new sessions shares those passes with every other session: on the 2-core CPU eight sessions
 created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
@@ -28,6 +35,7 @@ import threading
 import time
 from collections import defaultdict, deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import torch
@@ -85,6 +93,8 @@ class Engine:
         self.warm_pool = warm_pool  # warmed streams kept per frames-per-step (0: none)
         self._pool: dict[int, deque[tuple[int, Stream]]] = {s: deque() for s in self.samplers}
         self._warming: list[tuple[int, int, Stream]] = []  # (s, seed, stream) being warmed
+        self._decoder = ThreadPoolExecutor(1, thread_name_prefix="tedi-decode")
+        self._decoding: Future[None] | None = None  # the batch being decoded
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -97,6 +107,7 @@ class Engine:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        self._decoder.shutdown(wait=True)
 
     def wake(self) -> None:
         """A client moved or a session changed: run a tick soon."""
@@ -187,6 +198,7 @@ class Engine:
     def locked(self, fn: Callable[[], T]) -> T:
         """Run `fn` between ticks (a request changing a stream); wakes the engine after."""
         with self.lock:
+            self._flush()
             out = fn()
         self.wake()
         return out
@@ -227,20 +239,42 @@ class Engine:
         with self.lock:
             low = max(1, self.lookahead // 2)
             live = list(self.sessions.values())
-            if not any(x.next_seq < x.wanted(low) for x in live):
+            if not any(x.next_seq + x.in_flight < x.wanted(low) for x in live):
                 return False
             groups: dict[int, list[Session]] = defaultdict(list)
             for session in live:
-                if session.next_seq < session.wanted(self.lookahead):
+                if session.next_seq + session.in_flight < session.wanted(self.lookahead):
                     groups[session.s].append(session)
-            changed: list[Session] = []
             for s, group in groups.items():
                 for i in range(0, len(group), self.max_batch):
                     done = self._step_isolated(s, group[i : i + self.max_batch])
-                    changed += self._decode_isolated(done)
+                    self._submit(done)
             self.ticks += 1
-        self._notify(changed)
         return True
+
+    # -- decoding, one batch in flight ------------------------------------------------------
+    def _submit(self, done: list[tuple[Session, StepOutput]]) -> None:
+        """Hand a stepped batch to the decoder, once the batch before it is decoded."""
+        self._flush()
+        if not done:
+            return
+        for session, out in done:
+            session.in_flight = int(out.frames.shape[0])
+        self._decoding = self._decoder.submit(self._decode_batch, done)
+
+    def _decode_batch(self, done: list[tuple[Session, StepOutput]]) -> None:
+        try:
+            changed = self._decode_isolated(done)
+        finally:
+            for session, _ in done:
+                session.in_flight = 0
+        self._notify(changed)
+
+    def _flush(self) -> None:
+        """Wait for the batch being decoded (the engine thread, or a request under the lock)."""
+        decoding, self._decoding = self._decoding, None
+        if decoding is not None:
+            decoding.result()
 
     # -- isolation: one failing stream must not stop the others -----------------------------
     def _step_isolated(self, s: int, batch: list[Session]) -> list[tuple[Session, StepOutput]]:

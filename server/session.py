@@ -96,6 +96,7 @@ class Session:
         self.closed = False
         self.error: str | None = None  # why the engine gave up on this session (closed too)
         self.failures = 0  # consecutive steps of this session that raised on their own
+        self.in_flight = 0  # frames stepped and being decoded (engine.py), not yet appended
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
         self._changed = asyncio.Event()
 

@@ -94,7 +94,9 @@ def test_session_status_guides_list_and_cancel(live: LiveServer) -> None:
 def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) -> None:
     s = live.create(seed=2)
     auth, sid = live.auth(s), s["id"]
-    with connect(live.stream_url(s, pace="fast")) as ws:
+    # realtime: a fast stream that is not read runs hundreds of frames ahead into the socket
+    # buffers, past the frames the guides below are scheduled at
+    with connect(live.stream_url(s, pace="realtime")) as ws:
         hello(ws)
         seen = frames(ws, 40)
         assert error(live.http.get("/sessions/nope", headers=auth), 404)["error"] == "not_found"
