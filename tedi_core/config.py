@@ -110,6 +110,7 @@ class TrainConfig:
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
     label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample
     init: str = ""  # warm start from this model.pt (same network; new label tables start at 0)
+    label_lr_scale: float = 1.0  # label tables learn at this multiple of lr (no weight decay)
     chain_blend: int = 8  # frames over which a chained window eases from one pose to the next
     still_speed: float = 0.07  # sizes/s of mean root-relative joint speed: slower is "still"
     trim_still: bool = False  # trim the still ends of training clips (see chaining.py)
@@ -133,6 +134,8 @@ class TrainConfig:
             raise ValueError("steps and batch_size must be positive")
         if not 0.0 <= self.label_dropout <= 1 / 3:
             raise ValueError(f"label_dropout must lie in [0, 1/3], got {self.label_dropout}")
+        if not self.label_lr_scale > 0:
+            raise ValueError(f"label_lr_scale must be positive, got {self.label_lr_scale}")
         if not 0.0 <= self.chain <= 1.0:
             raise ValueError(f"chain must be in [0, 1], got {self.chain}")
         if self.still_speed < 0 or self.trim_keep < 0:

@@ -207,8 +207,15 @@ class Trainer:
             self._warm_start(init)
         self.ema = Ema(self.network, train_cfg.ema_decay)
         self.target = model_cfg.target
+        tables = [p for n, p in self.network.named_parameters() if n.startswith("label_embeds.")]
+        rest = [p for n, p in self.network.named_parameters() if not n.startswith("label_embeds.")]
+        groups = [{"params": rest, "lr_scale": 1.0}]
+        if tables:  # label tables learn at label_lr_scale times the rate, without weight decay
+            groups.append(
+                {"params": tables, "lr_scale": train_cfg.label_lr_scale, "weight_decay": 0}
+            )
         self.optimizer = torch.optim.AdamW(
-            self.network.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
+            groups, lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
         )
         self.step = 0
         self.generator = torch.Generator().manual_seed(train_cfg.seed * 1000 + dist.rank)
@@ -298,7 +305,7 @@ class Trainer:
         cfg = self.cfg
         lr = cfg.lr * lr_factor(self.step, cfg)
         for group in self.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         shared = self.step < cfg.curriculum_steps
         levels = sample_training_levels(
             x0.shape[0], self.model_cfg, cfg.p_random, shared, self.generator
