@@ -297,8 +297,8 @@ def _routes(app: FastAPI, state: ServerState) -> None:
                     "primer",
                 )
             pooled = (
-                engine.take_warm(body.frames_per_step)
-                if body.seed is None and primer is None and ids is None and body.guidance is None
+                engine.take_warm(body.frames_per_step, ids, body.guidance)
+                if body.seed is None and primer is None
                 else None
             )
             if pooled is not None:

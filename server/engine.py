@@ -19,11 +19,11 @@ Warm pool. A cold start costs `warmup_steps` forward passes before its first fra
 of new sessions shares those passes with every other session: on the 2-core CPU eight sessions
 created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
 engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase, each
-from a fresh random seed, and a session created with no seed, primer or labels takes one
-(`take_warm`): its first frame is one step away. A pooled stream is the stream a session
-created with its seed would have, up to float rounding (the pool warms streams in batches, and
-the CPU kernels may round a batch differently from a single stream), so the seed a session
-reports still reproduces its motion.
+from a fresh random seed, and a session created with no seed or primer takes one (`take_warm`,
+which puts its labels on at once): its first frame is one step away. A pooled stream is the
+stream a session created with its seed would have, up to float rounding (the pool warms streams
+in batches, and the CPU kernels may round a batch differently from a single stream), so the
+seed a session reports still reproduces its (unlabelled) motion.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.guidance import Controller
 from tedi_core.primer import Primer
-from tedi_core.sampler import Precision, RollingSampler, StepOutput, Stream
+from tedi_core.sampler import Precision, RollingSampler, StepOutput, Stream, check_guidance
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session
@@ -138,15 +138,26 @@ class Engine:
         controller = Controller(sampler, stream, None if primer is None else primer.end_xz)
         return stream, controller
 
-    def take_warm(self, s: int) -> tuple[int, Stream, Controller] | None:
+    def take_warm(
+        self, s: int, labels: Tensor | None = None, guidance: float | None = None
+    ) -> tuple[int, Stream, Controller] | None:
         """A pooled stream already at the staircase, with its seed; None if the pool is empty.
-        (deque.popleft is atomic: the event loop takes while the engine thread refills.)"""
+        (deque.popleft is atomic: the event loop takes while the engine thread refills.)
+
+        `labels` (2,) are put on every buffer frame at once (RollingSampler.set_labels at the
+        head): the pooled buffer was warmed without them, so its first frames move into the
+        labels over less than K frames, where a from-scratch start carries them throughout."""
         try:
             seed, stream = self._pool[s].popleft()
         except IndexError:
             return None
         self.wake()  # refill when idle
-        return seed, stream, Controller(self.samplers[s], stream, None)
+        sampler = self.samplers[s]
+        if labels is not None and bool(labels.any()):
+            sampler.set_labels(stream, labels, stream.head)
+        if guidance is not None:
+            stream.guidance = check_guidance(guidance)
+        return seed, stream, Controller(sampler, stream, None)
 
     def _refill_pool(self) -> bool:
         """One warm-up step of new streams for the emptiest pool; False if every pool is full.

@@ -73,8 +73,8 @@ class Settings(BaseSettings):
         ge=0,
         le=256,
         description="streams per frames-per-step kept warmed to the staircase while the engine "
-        "is idle: a session created with no seed, primer or labels takes one and gets its first "
-        "frame a step later (0: off)",
+        "is idle: a session created with no seed or primer takes one (its labels put on at "
+        "once) and gets its first frame a step later (0: off)",
     )
     max_upload_bytes: int = Field(
         4 * 1024 * 1024, ge=1024, description="largest request body (413 beyond)"

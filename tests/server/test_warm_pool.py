@@ -7,7 +7,7 @@ import time
 import torch
 from websockets.sync.client import connect
 
-from tests.server.conftest import LiveServer, make_server
+from tests.server.conftest import LiveServer, make_server, tiny_conditioned_model
 from tests.server.test_stream import frames, hello
 
 
@@ -59,3 +59,15 @@ def test_no_pool_when_it_is_off() -> None:
             hello(ws)
             assert [m["seq"] for m in frames(ws, 5)] == list(range(5))
         assert all(len(p) == 0 for p in live.app.state.tedi.engine._pool.values())
+
+
+def test_a_labelled_session_from_the_pool_carries_its_labels_from_its_first_frame() -> None:
+    for live in make_server(tiny_conditioned_model(), warm_pool=1):
+        _pool_full(live, 1, 1)
+        session = live.create(action="walk", guidance=2.0)
+        assert len(live.app.state.tedi.engine._pool[1]) == 0  # taken from the pool
+        status = live.http.get(f"/sessions/{session['id']}", headers=live.auth(session)).json()
+        assert status["guidance"] == 2.0
+        with connect(live.stream_url(session, pace="fast")) as ws:
+            hello(ws)
+            assert {m["action"] for m in frames(ws, 20)} == {"walk"}
