@@ -100,12 +100,19 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 async def _client(
-    url: str, ws_url: str, pace: str, seconds: float, seed: int | None, s: int, log: ClientLog
+    url: str,
+    ws_url: str,
+    pace: str,
+    seconds: float,
+    seed: int | None,
+    s: int,
+    log: ClientLog,
+    labels: dict[str, Any],
 ) -> None:
     try:
         async with httpx.AsyncClient(base_url=url, timeout=30) as http:
             log.created = time.perf_counter()
-            body: dict[str, int] = {"frames_per_step": s}
+            body: dict[str, Any] = {"frames_per_step": s, **labels}
             if seed is not None:  # a seeded session warms from scratch (no warm pool)
                 body["seed"] = seed
             r = await http.post("/sessions", json=body)
@@ -130,13 +137,19 @@ async def _client(
 
 
 async def _phase(
-    url: str, sessions: int, pace: str, seconds: float, s: int, seeded: bool
+    url: str,
+    sessions: int,
+    pace: str,
+    seconds: float,
+    s: int,
+    seeded: bool,
+    labels: dict[str, Any],
 ) -> list[ClientLog]:
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
     await asyncio.gather(
         *(
-            _client(url, ws_url, pace, seconds, i if seeded else None, s, log)
+            _client(url, ws_url, pace, seconds, i if seeded else None, s, log, labels)
             for i, log in enumerate(logs)
         )
     )
@@ -160,9 +173,14 @@ def bench_server(
     log: Any = print,
     frames_per_step: int = 1,
     seeded: bool = False,
+    action: str | None = None,
+    guidance: float | None = None,
 ) -> dict[str, Any]:
     """Clients create their sessions as a game would, with no seed (so from the server's warm
-    pool, engine.py), or with `seeded` each with its own seed (warmed from scratch)."""
+    pool, engine.py), or with `seeded` each with its own seed (warmed from scratch); with
+    `action` and `guidance` every session asks for them (a conditioned model; w != 1 costs two
+    network rows per session and step, and the raw sampler is timed the same way)."""
+    labels = {k: v for k, v in (("action", action), ("guidance", guidance)) if v is not None}
     if sessions < 1 or seconds <= 0:
         raise ValueError("--sessions and --seconds must be positive")
     env = {"TEDI_MAX_SESSIONS": os.environ.get("TEDI_MAX_SESSIONS", str(max(64, 2 * sessions)))}
@@ -178,6 +196,7 @@ def bench_server(
             log,
             frames_per_step,
             seeded,
+            labels,
         )
     errors = [x.error for x in realtime + fast if x.error]
     if errors:
@@ -208,6 +227,7 @@ def bench_server(
         "precision": Settings().precision,
         "frames_per_step": frames_per_step,
         "seeded": seeded,
+        "labels": labels,
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
         "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
@@ -246,6 +266,7 @@ def _measure(
     log: Any,
     s: int,
     seeded: bool,
+    labels: dict[str, Any],
 ) -> tuple[
     float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
 ]:
@@ -257,14 +278,23 @@ def _measure(
 
     torch.set_num_threads(threads)
     model = load_model(checkpoint, device=device)
-    raw = bench_sampler(model, [sessions], [s], steps=30, precision=settings.precision)
+    ids = model.config.vocabulary.encode(labels["action"]) if "action" in labels else None
+    raw = bench_sampler(
+        model,
+        [sessions],
+        [s],
+        steps=30,
+        precision=settings.precision,
+        labels=ids,
+        guidance=labels.get("guidance"),
+    )
     raw_fps = raw[0].frames_per_s_total
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
-        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s, seeded))
+        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s, seeded, labels))
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
-    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s, seeded))
+    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s, seeded, labels))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
     return raw_fps, realtime, fast, cpu, (idle_rss, peak.peak)

@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.sampler import Precision, RollingSampler
@@ -34,7 +35,11 @@ def bench_sampler(
     steps: int = 50,
     on_row: Callable[[SamplerBenchRow], None] | None = None,
     precision: Precision = "float32",
+    labels: Tensor | None = None,
+    guidance: float | None = None,
 ) -> list[SamplerBenchRow]:
+    """Seconds per step of `streams` streams; `labels` (2,) ids and `guidance` as in
+    RollingSampler.start (a conditioned model's streams at w != 1 cost two network rows)."""
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []
@@ -42,7 +47,7 @@ def bench_sampler(
     for s in frames_per_step or model.config.frames_per_step:
         sampler = RollingSampler(model, s, device=device, precision=precision)
         for b in streams:
-            batch = [sampler.start(seed) for seed in range(b)]
+            batch = [sampler.start(seed, labels=labels, guidance=guidance) for seed in range(b)]
             for _ in range(sampler.warmup_steps(batch[0]) + 2):
                 sampler.step(batch)
             times = []

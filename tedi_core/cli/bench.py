@@ -138,6 +138,14 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="clients send a seed, so sessions warm up from scratch instead of coming from the "
         "server's warm pool (TEDI_WARM_POOL) as a client's unseeded sessions do",
     )
+    p.add_argument(
+        "--action", help="every session asks for this action (a conditioned model; GET /labels)"
+    )
+    p.add_argument(
+        "--guidance",
+        type=float,
+        help="every session's classifier-free guidance scale (w != 1 doubles its network rows)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
 
@@ -202,6 +210,8 @@ def _run_server(args: argparse.Namespace) -> int:
         log=lambda m: print(m, file=sys.stderr, flush=True),
         frames_per_step=args.frames_per_step,
         seeded=args.seeded,
+        action=args.action,
+        guidance=args.guidance,
     )
     if args.json:
         print(json.dumps(report, indent=2))
