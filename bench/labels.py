@@ -4,8 +4,9 @@
         --json docs/figures/labels.json --figures docs/figures
 
 Every stream here goes out as the server sends it (the model's sampling advice, foot lock on),
-at s = 1, and is scored by the motion classifier (tedi_core/evaluation/classifier.py), trained
-on the training files of the same data and validated on its validation files.
+at s = --frames-per-step (default 1), and is scored by the motion classifier
+(tedi_core/evaluation/classifier.py), trained on the training files of the same data and
+validated on its validation files.
 
 - long: one stream per locomotion action (walk, run, dash, walk-back, ...), `--minutes` long,
   no style label. Per minute: mean root-relative joint speed against the real walking median
@@ -123,6 +124,7 @@ def ids(model: TediModel, action: str | None, style: str | None = None) -> Tenso
 
 def long_runs(
     model: TediModel,
+    step: int,
     classifier: MotionClassifier,
     actions: Sequence[str],
     minutes: float,
@@ -131,7 +133,7 @@ def long_runs(
 ) -> dict[str, object]:
     fps = model.config.fps
     minute = round(60 * fps)
-    sampler = RollingSampler(model, 1)
+    sampler = RollingSampler(model, step)
     streams = [sampler.start(seed + i, labels=ids(model, a)) for i, a in enumerate(actions)]
     motions = run_streams(model, sampler, streams, round(minutes * minute), "long streams")
     walk = medians["walk"]
@@ -180,6 +182,7 @@ def euler_circuit(n: int) -> list[int]:
 
 def switch_runs(
     model: TediModel,
+    step: int,
     classifier: MotionClassifier,
     actions: Sequence[str],
     hold: int,
@@ -187,7 +190,7 @@ def switch_runs(
     seed: int,
 ) -> dict[str, object]:
     k = model.config.window
-    sampler = RollingSampler(model, 1)
+    sampler = RollingSampler(model, step)
     circuit = [actions[i] for i in euler_circuit(len(actions))]
     per_stream = len(actions) - 1  # switches per stream
     plans = [circuit[i : i + per_stream + 1] for i in range(0, len(circuit) - 1, per_stream)]
@@ -248,13 +251,14 @@ def switch_runs(
 
 def style_runs(
     model: TediModel,
+    step: int,
     classifier: MotionClassifier,
     styles: Sequence[str],
     minutes: float,
     seed: int,
 ) -> dict[str, object]:
     frames = round(minutes * 60 * model.config.fps)
-    sampler = RollingSampler(model, 1)
+    sampler = RollingSampler(model, step)
     streams = [
         sampler.start(seed + i, labels=ids(model, "walk", st)) for i, st in enumerate(styles)
     ]
@@ -273,6 +277,7 @@ def style_runs(
 
 def guidance_runs(
     model: TediModel,
+    step: int,
     classifier: MotionClassifier,
     actions: Sequence[str],
     scales: Sequence[float],
@@ -283,7 +288,7 @@ def guidance_runs(
     frames = round(minutes * 60 * model.config.fps)
     out: dict[str, object] = {}
     for w in scales:
-        sampler = RollingSampler(model, 1)
+        sampler = RollingSampler(model, step)
         streams = [
             sampler.start(seed + i, labels=ids(model, a), guidance=w) for i, a in enumerate(actions)
         ]
@@ -299,12 +304,12 @@ def guidance_runs(
             "speed_vs_walk_min": round(min(speed), 3),
         }
         print(f"guidance {w:g}", json.dumps(out[f"{w:g}"]), file=sys.stderr)
-    out["cost"] = guidance_cost(model, actions, seed)
+    out["cost"] = guidance_cost(model, step, actions, seed)
     return out
 
 
 def guidance_cost(
-    model: TediModel, actions: Sequence[str], seed: int, steps: int = 40
+    model: TediModel, step: int, actions: Sequence[str], seed: int, steps: int = 40
 ) -> dict[str, object]:
     """Seconds per step of one batch of streams: no labels, labels at w = 1, labels at w = 2."""
     kinds = {
@@ -314,7 +319,7 @@ def guidance_cost(
     }
     samplers, batches = {}, {}
     for name, (labelled, w) in kinds.items():
-        sampler = RollingSampler(model, 1)
+        sampler = RollingSampler(model, step)
         streams = [
             sampler.start(seed + i, labels=ids(model, a) if labelled else None, guidance=w)
             for i, a in enumerate(actions)
@@ -413,8 +418,8 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
         "",
         f"Checkpoint: {report['checkpoint']} (step {report['step']}), sampled as shipped "
         f"({', '.join(f'{k} {v}' for k, v in report['sampling'].items())}), foot lock on, "
-        f"s = 1, seed {report['seed']}. Scored by the motion classifier "
-        "(`tedi_core/evaluation/classifier.py`, `tedi-eval classifier`): trained on the "
+        f"s = {report.get('frames_per_step', 1)}, seed {report['seed']}. Scored by the motion "
+        "classifier (`tedi_core/evaluation/classifier.py`, `tedi-eval classifier`): trained on the "
         "training files, on real windows of the validation files it is right on the action "
         f"{clf['action_accuracy']:.1%} and on the style {clf['style_accuracy']:.1%} of the time "
         f"({clf['windows']} windows of {report.get('classifier_window', 60)} frames).",
@@ -508,7 +513,8 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             )
         lines += [
             "",
-            f"What guidance costs (one step of {cost['streams']} streams, s = 1, "
+            f"What guidance costs (one step of {cost['streams']} streams, "
+            f"s = {report.get('frames_per_step', 1)}, "
             f"{cost['threads']} torch thread(s), median of interleaved steps):",
             "",
             "| streams | step (ms) | vs no labels |",
@@ -535,19 +541,37 @@ def main() -> int:
     parser.add_argument("--guidance-minutes", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--parts", default="long,switches,styles,guidance")
+    parser.add_argument("--frames-per-step", type=int, default=1, help="s of every stream")
+    parser.add_argument(
+        "--from-json",
+        nargs="+",
+        metavar="REPORT",
+        help="run nothing: merge these reports (parts run apart) and write --json, --figures "
+        "and --markdown from them",
+    )
     parser.add_argument("--json", help="write the report here")
     parser.add_argument("--figures", help="folder for labels-long.png and labels-switches.png")
     parser.add_argument(
         "--markdown", help="write the section into this evaluation.md (e.g. docs/evaluation.md)"
     )
     args = parser.parse_args()
+    if args.from_json:
+        report: dict[str, Any] = {}
+        commands = []
+        for path in args.from_json:
+            part = json.loads(Path(path).read_text())
+            commands.append(part.get("command", ""))
+            report |= part
+        report["command"] = "\n    ".join(commands)
+        return write(report, args)
     model = load_model(args.checkpoint)
+    step = args.frames_per_step
     if not model.config.vocabulary:
         parser.error("the model was trained without labels")
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     fps = model.config.fps
     classifier = cached_classifier(args.data)
-    span = model.config.window - 1 + RollingSampler(model, 1).smoothing + AFTER_SWITCH
+    span = model.config.window - 1 + RollingSampler(model, step).smoothing + AFTER_SWITCH
     medians, real_jerk = real_speeds(args.data, fps, span)
     parts = set(args.parts.split(","))
     report: dict[str, object] = {
@@ -564,19 +588,29 @@ def main() -> int:
         "classifier_per_style": classifier.report.get("per_style", {}),
     }
     if "long" in parts:
-        report["long"] = long_runs(model, classifier, actions, args.minutes, medians, args.seed)
+        report["long"] = long_runs(
+            model, step, classifier, actions, args.minutes, medians, args.seed
+        )
     if "switches" in parts:
         report["switches"] = switch_runs(
-            model, classifier, actions, args.hold, real_jerk, args.seed
+            model, step, classifier, actions, args.hold, real_jerk, args.seed
         )
     if "styles" in parts:
         styles = [x for x in STYLES if x in model.config.vocabulary.styles]
-        report["styles"] = style_runs(model, classifier, styles, args.guidance_minutes, args.seed)
+        report["styles"] = style_runs(
+            model, step, classifier, styles, args.guidance_minutes, args.seed
+        )
     if "guidance" in parts:
         scales = [float(x) for x in args.scales.split(",")]
         report["guidance"] = guidance_runs(
-            model, classifier, actions, scales, args.guidance_minutes, medians, args.seed
+            model, step, classifier, actions, scales, args.guidance_minutes, medians, args.seed
         )
+    report["frames_per_step"] = step
+    report["command"] = "python bench/labels.py " + " ".join(sys.argv[1:])
+    return write(report, args)
+
+
+def write(report: dict[str, Any], args: argparse.Namespace) -> int:
     text = json.dumps(report, indent=2)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -585,8 +619,7 @@ def main() -> int:
         Path(args.figures).mkdir(parents=True, exist_ok=True)
         plot(report, Path(args.figures))
     if args.markdown:
-        command = "python bench/labels.py " + " ".join(sys.argv[1:])
-        replace_kept_section(Path(args.markdown), markdown(report, command))
+        replace_kept_section(Path(args.markdown), markdown(report, report["command"]))
     print(text)
     return 0
 
