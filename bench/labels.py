@@ -56,6 +56,7 @@ from tedi_core.generate import decode_generated
 from tedi_core.labels import ACTION_KEY
 from tedi_core.metrics import jerk, root_relative_speed
 from tedi_core.motion import Motion
+from tedi_core.render import filmstrip
 from tedi_core.sampler import RollingSampler, Stream
 
 LOCOMOTION = (
@@ -74,12 +75,22 @@ AFTER_SWITCH = 60  # frames after a switch that its transition window reaches
 AGREE_HOLD = 10  # the classifier must say the new action for this many windows in a row
 
 
-def real_speeds(data: str, fps: float, span: int) -> tuple[dict[str, float], dict[str, float]]:
-    """Per action, the median over real clips of their mean root-relative joint speed; and of
-    real jerk (sizes/s^3): the 95th percentile, and the median over windows of `span` frames
-    of their peak (what a transition's peak jerk compares with)."""
+def root_speed(motion: Motion) -> Tensor:
+    """(N - 1,) horizontal speed of the root, sizes/s."""
+    xz = motion.root_positions[:, [0, 2]].double()
+    return (xz[1:] - xz[:-1]).norm(dim=1) * motion.fps / motion.skeleton.size()
+
+
+def real_speeds(
+    data: str, fps: float, span: int
+) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+    """Per action, the median over real clips of their mean root-relative joint speed, and of
+    their mean root (ground) speed; and of real jerk (sizes/s^3): the 95th percentile, and the
+    median over windows of `span` frames of their peak (what a transition's peak jerk compares
+    with)."""
     corpus = load_corpus(data, fps=fps, progress=False)
     per_action: dict[str, list[float]] = {}
+    per_action_root: dict[str, list[float]] = {}
     jerks, peaks = [], []
     for clip, feats in zip(corpus.clips, corpus.features, strict=True):
         if feats.shape[0] < 60:
@@ -87,15 +98,17 @@ def real_speeds(data: str, fps: float, span: int) -> tuple[dict[str, float], dic
         motion = decode_motion(feats.double(), corpus.skeleton, fps)
         action = clip.labels.get(ACTION_KEY, "")
         per_action.setdefault(action, []).append(float(root_relative_speed(motion).mean()))
+        per_action_root.setdefault(action, []).append(float(root_speed(motion).mean()))
         j = jerk(motion).double()
         jerks.append(j)
         peaks += [float(j[i : i + span].max()) for i in range(0, j.numel() - span + 1, span)]
     medians = {a: statistics.median(v) for a, v in per_action.items()}
+    roots = {a: statistics.median(v) for a, v in per_action_root.items()}
     reference = {
         "p95": float(torch.quantile(torch.cat(jerks), 0.95)),
         "window_peak_median": statistics.median(peaks),
     }
-    return medians, reference
+    return medians, roots, reference
 
 
 def run_streams(
@@ -129,6 +142,7 @@ def long_runs(
     actions: Sequence[str],
     minutes: float,
     medians: dict[str, float],
+    roots: dict[str, float],
     seed: int,
 ) -> dict[str, object]:
     fps = model.config.fps
@@ -140,6 +154,7 @@ def long_runs(
     out: dict[str, object] = {}
     for action, motion in zip(actions, motions, strict=True):
         speed = root_relative_speed(motion).double()
+        ground = root_speed(motion)
         rows = []
         for start in range(0, motion.num_frames - minute + 1, minute):
             part = speed[start : start + minute]
@@ -150,6 +165,9 @@ def long_runs(
                     "speed_vs_walk": round(float(part.mean()) / walk, 3),
                     "speed_vs_own": round(float(part.mean()) / medians[action], 3),
                     "frozen_share": round(float((windows < STILL_SPEED).double().mean()), 3),
+                    "root_speed_vs_own": round(
+                        float(ground[start : start + minute].mean()) / roots[action], 3
+                    ),
                     "action_accuracy": _round(
                         label_accuracy(
                             classifier, motion.slice(start, start + minute), action
@@ -188,6 +206,7 @@ def switch_runs(
     hold: int,
     real_jerk: dict[str, float],
     seed: int,
+    figures: Path | None = None,
 ) -> dict[str, object]:
     k = model.config.window
     sampler = RollingSampler(model, step)
@@ -225,6 +244,15 @@ def switch_runs(
                     "steady_peak_jerk": round(float(j_curve[calm : calm + span].max()), 1),
                 }
             )
+    if figures is not None:  # the first switch of the first stream, 3 s before to 5 s after
+        figures.mkdir(parents=True, exist_ok=True)
+        filmstrip(
+            motions[0].slice(hold - 90, hold + 150),
+            figures / "labels-switch-filmstrip.png",
+            panels=12,
+            title=f"{plans[0][0]} -> {plans[0][1]} at frame {hold}: frames {hold - 90} to "
+            f"{hold + 150}",
+        )
     agreed = [r["frames_until_agreement"] for r in rows if r["frames_until_agreement"] is not None]
     peaks = [float(r["peak_jerk"]) for r in rows]
     steady = [float(r["steady_peak_jerk"]) for r in rows]
@@ -434,18 +462,22 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             f"median ({report['real_speed_median']['walk']:.3f} sizes/s); the bar is 0.5 in "
             "every minute. Frozen: share of 2 s windows slower than 0.07 sizes/s. Accuracy: "
             "share of 2 s windows the classifier gives the requested action (real: its accuracy "
-            "on that action's real validation windows).",
+            "on that action's real validation windows). Root speed: the mean ground speed of "
+            "the root as a ratio to the real median of that action's clips.",
             "",
-            "| action | joint speed, minute by minute | lowest | frozen (max) | accuracy | real |",
-            "|---|---|---|---|---|---|",
+            "| action | joint speed, minute by minute | lowest | frozen (max) | root speed vs "
+            "real (mean) | accuracy | real |",
+            "|---|---|---|---|---|---|---|",
         ]
         for action, run in report["long"].items():
             speeds = " ".join(f"{r['speed_vs_walk']:.2f}" for r in run["minutes"])
             frozen = max(r["frozen_share"] for r in run["minutes"])
             real = per_action.get(action, {}).get("accuracy")
+            ground = statistics.fmean(r["root_speed_vs_own"] for r in run["minutes"])
             lines.append(
                 f"| {action} | {speeds} | {run['min_speed_vs_walk']:.2f} | {frozen:.2f} | "
-                f"{run['action_accuracy']:.2f} | {'-' if real is None else f'{real:.2f}'} |"
+                f"{ground:.2f} | {run['action_accuracy']:.2f} | "
+                f"{'-' if real is None else f'{real:.2f}'} |"
             )
         lines += ["", "![long streams](figures/labels-long.png)", ""]
     if "switches" in report:
@@ -474,6 +506,8 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             f"{sw['under_real_p95']} |",
             "",
             "![switches](figures/labels-switches.png)",
+            "",
+            "![the first switch](figures/labels-switch-filmstrip.png)",
             "",
         ]
     if "styles" in report:
@@ -572,7 +606,7 @@ def main() -> int:
     fps = model.config.fps
     classifier = cached_classifier(args.data)
     span = model.config.window - 1 + RollingSampler(model, step).smoothing + AFTER_SWITCH
-    medians, real_jerk = real_speeds(args.data, fps, span)
+    medians, roots, real_jerk = real_speeds(args.data, fps, span)
     parts = set(args.parts.split(","))
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
@@ -588,12 +622,20 @@ def main() -> int:
         "classifier_per_style": classifier.report.get("per_style", {}),
     }
     if "long" in parts:
+        report["real_root_speed_median"] = {a: round(roots[a], 3) for a in actions}
         report["long"] = long_runs(
-            model, step, classifier, actions, args.minutes, medians, args.seed
+            model, step, classifier, actions, args.minutes, medians, roots, args.seed
         )
     if "switches" in parts:
         report["switches"] = switch_runs(
-            model, step, classifier, actions, args.hold, real_jerk, args.seed
+            model,
+            step,
+            classifier,
+            actions,
+            args.hold,
+            real_jerk,
+            args.seed,
+            Path(args.figures) if args.figures else None,
         )
     if "styles" in parts:
         styles = [x for x in STYLES if x in model.config.vocabulary.styles]
