@@ -479,7 +479,24 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
                 f"{ground:.2f} | {run['action_accuracy']:.2f} | "
                 f"{'-' if real is None else f'{real:.2f}'} |"
             )
-        lines += ["", "![long streams](figures/labels-long.png)", ""]
+        runs = report["long"]
+        above = [a for a, r in runs.items() if r["min_speed_vs_walk"] >= 0.5]
+        below = [f"{a} ({r['min_speed_vs_walk']:.2f})" for a, r in runs.items() if a not in above]
+        ground = [
+            statistics.fmean(m["root_speed_vs_own"] for m in r["minutes"]) for r in runs.values()
+        ]
+        frozen = max(m["frozen_share"] for r in runs.values() for m in r["minutes"])
+        lines += [
+            "",
+            f"Every minute at least half the real walking median: {', '.join(above) or 'none'}; "
+            f"below it in some minute: {', '.join(below) or 'none'}. No stream froze (largest "
+            f"frozen share {frozen:.2f}). The joints keep moving, but the root covers "
+            f"{min(ground):.2f}-{max(ground):.2f} of the real ground speed of its action: the "
+            "character walks and runs nearly on the spot (docs/model-card.md, known limits).",
+            "",
+            "![long streams](figures/labels-long.png)",
+            "",
+        ]
     if "switches" in report:
         sw = report["switches"]["summary"]
         lines += [
@@ -595,7 +612,10 @@ def main() -> int:
         for path in args.from_json:
             part = json.loads(Path(path).read_text())
             commands.append(part.get("command", ""))
+            scales = {**report.get("guidance", {}), **part.get("guidance", {})}  # split sweeps
             report |= part
+            if scales:
+                report["guidance"] = dict(sorted(scales.items(), key=lambda kv: kv[0] == "cost"))
         report["command"] = "\n    ".join(commands)
         return write(report, args)
     model = load_model(args.checkpoint)
