@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,9 +10,12 @@ import numpy as np
 import torch
 
 from tedi_core.bvh import write_bvh
+from tedi_core.checkpoint import TediModel
+from tedi_core.labels import Vocabulary
 from tedi_core.motion import Motion
 from tedi_core.rotations import euler_to_matrix
 from tedi_core.skeleton import Skeleton
+from tedi_core.unet import Unet1D
 
 NAMES = ("Hips", "Leg_L", "Foot_L", "Toe_L", "Leg_R", "Foot_R", "Toe_R")
 OFFSETS = [[0, 0, 0], [10, -5, 0], [0, -40, 0], [0, -5, 8], [-10, -5, 0], [0, -40, 0], [0, -5, 8]]
@@ -51,3 +55,20 @@ def legged_skeleton() -> Skeleton:
     parents = (-1, 0, 0, 2, 3, 4, 0, 6, 7, 8)
     offsets = np.array(LEGGED_OFFSETS, dtype=np.float64)
     return Skeleton(LEGGED_NAMES, parents, offsets, (None,) * len(LEGGED_NAMES), 0)
+
+
+def conditioned(base: TediModel, vocabulary: Vocabulary) -> TediModel:
+    """`base` with a conditioned network of the same shape, labelled by `vocabulary`, its label
+    tables random (as if trained: a label changes the frames; row 0, no label, stays zero)."""
+    unet = dataclasses.replace(
+        base.config.unet,
+        num_actions=len(vocabulary.actions),
+        num_styles=len(vocabulary.styles),
+    )
+    config = dataclasses.replace(base.config, unet=unet, vocabulary=vocabulary)
+    torch.manual_seed(1)
+    network = Unet1D(unet).eval()
+    with torch.no_grad():
+        for table in network.label_embeds:
+            table.weight[1:].normal_(0, 2)
+    return dataclasses.replace(base, config=config, network=network)

@@ -15,6 +15,7 @@ from tedi_core.labels import NULL, LabelError, Vocabulary
 from tedi_core.sampler import RollingSampler, Stream
 from tedi_core.unet import Unet1D
 from tests.core.test_sampler import K, make_model
+from tests.synthetic import conditioned
 
 VOCAB = Vocabulary(
     ("run", "walk", "wave-left-hand", "wave-right-hand", "walk-turn-left"), ("happy", "tired")
@@ -24,15 +25,7 @@ WALK, RUN = VOCAB.encode("walk", "happy"), VOCAB.encode("run", "tired")
 
 def conditioned_model() -> TediModel:
     """A tiny conditioned network with random (trained-looking) label tables."""
-    base = make_model()
-    unet = dataclasses.replace(base.config.unet, num_actions=5, num_styles=2)
-    config = dataclasses.replace(base.config, unet=unet, vocabulary=VOCAB)
-    torch.manual_seed(1)
-    network = Unet1D(unet).eval()
-    with torch.no_grad():
-        for table in network.label_embeds:
-            table.weight[1:].normal_(0, 2)
-    return dataclasses.replace(base, config=config, network=network)
+    return conditioned(make_model(), VOCAB)
 
 
 def frames(sampler: RollingSampler, stream: Stream, count: int) -> torch.Tensor:

@@ -24,7 +24,7 @@ from tedi_core.skeleton import Skeleton
 from tedi_core.unet import Unet1D, UnetConfig
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
-from tests.synthetic import synthetic_clip
+from tests.synthetic import conditioned, synthetic_clip
 
 K = 16
 
@@ -62,18 +62,11 @@ VOCAB = Vocabulary(("run", "walk", "wave"), ("happy", "tired"))
 def tiny_conditioned_model(guidance: float | None = None, smoothing: int = 0) -> TediModel:
     """tiny_model() conditioned on VOCAB, its label tables random (as if trained: a label
     changes the frames); `guidance` the default scale its metadata advises."""
-    base = tiny_model(smoothing=smoothing)
-    unet = dataclasses.replace(base.config.unet, num_actions=3, num_styles=2)
-    config = dataclasses.replace(base.config, unet=unet, vocabulary=VOCAB)
-    torch.manual_seed(1)
-    network = Unet1D(unet).eval()
-    with torch.no_grad():
-        for table in network.label_embeds:
-            table.weight[1:].normal_(0, 2)
+    base = conditioned(tiny_model(smoothing=smoothing), VOCAB)
     metadata = {**base.metadata, "data_fingerprint": "tiny-conditioned"}
     if guidance is not None:
         metadata["sampling"] = {**metadata.get("sampling", {}), "guidance": guidance}
-    return dataclasses.replace(base, config=config, network=network, metadata=metadata)
+    return dataclasses.replace(base, metadata=metadata)
 
 
 @dataclass
