@@ -10,6 +10,9 @@
 #   pace         TEDI_PACE         --tedi-pace         realtime or fast (docs/protocol.md)
 #   check        TEDI_CHECK        --tedi-check        ask for positions, compare the Skeleton's
 #   api_key      TEDI_API_KEY      --tedi-api-key      X-API-Key for POST /sessions, if needed
+#   action       TEDI_ACTION       --tedi-action       the session's action label ("": none;
+#                                                      GET /labels lists a model's)
+#   style        TEDI_STYLE        --tedi-style        the session's style label ("": none)
 #   headless     TEDI_HEADLESS     --tedi-headless     quit when done; on by itself in
 #                                                      godot3-server (OS name "Server")
 #
@@ -31,6 +34,8 @@ const SOURCES := {
 	"pace": ["TEDI_PACE", "--tedi-pace"],
 	"check": ["TEDI_CHECK", "--tedi-check"],
 	"api_key": ["TEDI_API_KEY", "--tedi-api-key"],
+	"action": ["TEDI_ACTION", "--tedi-action"],
+	"style": ["TEDI_STYLE", "--tedi-style"],
 	"headless": ["TEDI_HEADLESS", "--tedi-headless"],
 }
 

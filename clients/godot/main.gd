@@ -17,6 +17,8 @@ export var print_every := 30
 export var session_seed := -1  # -1: the server picks one
 export(String, "realtime", "fast") var pace := "realtime"
 export var check_positions := false  # ask for positions and measure the Skeleton against them
+export var action := ""  # the session's action label (GET /labels); "": none
+export var style := ""  # the session's style label; "": none
 
 var settings := {}
 var rig = Rig.new()
@@ -41,7 +43,8 @@ func _ready() -> void:
 	var defaults := {
 		"url": server_url, "frames": frame_budget, "timeout_s": timeout_s,
 		"print_every": print_every, "seed": session_seed, "pace": pace,
-		"check": check_positions, "api_key": "", "headless": false,
+		"check": check_positions, "api_key": "", "headless": false, "action": action,
+		"style": style,
 	}
 	var err: String = config.resolve(defaults, OS.get_cmdline_args(), OS.get_name() == "Server")
 	settings = config.values
@@ -81,6 +84,9 @@ func _start() -> void:
 	var body := {}
 	if settings["seed"] >= 0:
 		body["seed"] = settings["seed"]
+	for key in ["action", "style"]:  # a conditioned model's labels (docs/protocol.md, "Labels")
+		if settings[key] != "":
+			body[key] = settings[key]
 	reply = yield(_request(HTTPClient.METHOD_POST, "/sessions", body), "completed")
 	if reply["error"] != "":
 		_fail(reply["error"])
@@ -215,7 +221,7 @@ func _on_frame(frame: Dictionary) -> void:
 	if settings["check"]:
 		max_error = max(max_error, rig.position_error(frame.get("positions")))
 	if frames == 1 or frames % settings["print_every"] == 0:
-		_print_frame(seq)
+		_print_frame(seq, frame)
 	if not settings["headless"]:
 		_show(seq)
 	if frames == settings["frames"]:
@@ -223,13 +229,17 @@ func _on_frame(frame: Dictionary) -> void:
 
 
 # One line: the root bone's pose rotation and global position as the Skeleton holds them, and
-# the last bone's global position.
-func _print_frame(seq: int) -> void:
+# the last bone's global position; with a conditioned model, the frame's labels too.
+func _print_frame(seq: int, frame: Dictionary) -> void:
 	var q: Array = rig.pose_wxyz(rig.root)
 	var leaf: int = rig.names.size() - 1
-	print("TEDI_GODOT_FRAME seq=%d bone=%s quat=%s root=%s leaf=%s pos=%s" % [
+	var line := "TEDI_GODOT_FRAME seq=%d bone=%s quat=%s root=%s leaf=%s pos=%s" % [
 		seq, rig.names[rig.root], _numbers(q), _numbers(_xyz(rig.global_position(rig.root))),
-		rig.names[leaf], _numbers(_xyz(rig.global_position(leaf)))])
+		rig.names[leaf], _numbers(_xyz(rig.global_position(leaf)))]
+	for key in ["action", "style"]:
+		if frame.has(key):
+			line += " %s=%s" % [key, frame[key] if frame[key] != null else "none"]
+	print(line)
 
 
 # -- the end ----------------------------------------------------------------------------------

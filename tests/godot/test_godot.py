@@ -29,7 +29,13 @@ import pytest
 from tedi_core.skeleton import Skeleton
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
-from tests.server.conftest import LiveServer, make_server, run_server, tiny_model
+from tests.server.conftest import (
+    LiveServer,
+    make_server,
+    run_server,
+    tiny_conditioned_model,
+    tiny_model,
+)
 
 GODOT = shutil.which("godot3-server")
 PROJECT = Path(__file__).resolve().parents[2] / "clients" / "godot"
@@ -187,3 +193,23 @@ def test_client_fails_without_a_server(tmp_path: Path) -> None:
     run = run_godot(f"http://127.0.0.1:{port}", "--tedi-timeout=20", data_home=tmp_path)
     assert run.returncode == 1
     assert "TEDI_GODOT_FAIL GET /skeleton: no answer" in run.stderr
+
+
+def test_headless_client_asks_for_labels_and_prints_them(tmp_path: Path) -> None:
+    for live in make_server(tiny_conditioned_model()):
+        run = run_godot(
+            live.url,
+            "--tedi-frames=20",
+            "--tedi-print-every=10",
+            "--tedi-pace=fast",
+            "--tedi-action=walk",
+            "--tedi-style=tired",
+            data_home=tmp_path,
+        )
+        assert run.returncode == 0, run.stdout + run.stderr
+        assert run.frames and all(
+            (f["action"], f["style"]) == ("walk", "tired") for f in run.frames
+        )
+        refused = run_godot(live.url, "--tedi-action=fly", data_home=tmp_path)
+        assert refused.returncode == 1
+        assert "unknown action 'fly'" in refused.stderr
