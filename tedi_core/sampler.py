@@ -360,15 +360,14 @@ class RollingSampler:
             out = self.denoiser(x_rows, self.stairs[None], cond=cond)
         else:
             out = self.denoiser(x_rows, levels_rows, labels=row_labels)
-        x0 = torch.empty_like(x, dtype=out.dtype)
-        both = set(rows_c) & set(rows_u)
-        for i, b in enumerate(rows_c):
-            x0[b] = out[i]
-        for i, b in enumerate(rows_u, start=len(rows_c)):
-            if b in both:  # classifier-free guidance: from "no label" towards the labels
-                x0[b] = out[i] + scales[b] * (x0[b] - out[i])
-            else:
-                x0[b] = out[i]
+        x0 = torch.zeros_like(x, dtype=out.dtype)
+        n_c = len(rows_c)
+        x0[rows_c] = out[:n_c]
+        if rows_u:  # classifier-free guidance where a stream has both rows, from "no label"
+            none = out[n_c:]  # towards its labels; the unlabelled row alone elsewhere
+            guided = torch.tensor([b in rows_c for b in rows_u], device=x.device)[:, None, None]
+            w = torch.tensor([scales[b] for b in rows_u], device=x.device)[:, None, None]
+            x0[rows_u] = torch.where(guided, none + w.to(none.dtype) * (x0[rows_u] - none), none)
         return x0
 
     def _steady_conditioning(self, labels: Tensor) -> LevelConditioning:
