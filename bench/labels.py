@@ -330,6 +330,7 @@ def guidance_runs(
             "action_accuracy_mean": round(statistics.fmean(acc), 3),
             "per_action": {a: round(x, 3) for a, x in zip(actions, acc, strict=True)},
             "speed_vs_walk_min": round(min(speed), 3),
+            "speed_vs_walk": {a: round(x, 3) for a, x in zip(actions, speed, strict=True)},
         }
         print(f"guidance {w:g}", json.dumps(out[f"{w:g}"]), file=sys.stderr)
     out["cost"] = guidance_cost(model, step, actions, seed)

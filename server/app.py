@@ -162,6 +162,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         foot_lock=FootLockConfig() if settings.foot_lock else None,
         precision=settings.precision,
         warm_pool=settings.warm_pool,
+        traced=settings.trace,
     )
     state = ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 

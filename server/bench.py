@@ -1,13 +1,17 @@
 """`tedi-bench server`: a real server process and N WebSocket clients on loopback.
 
 Phases, in one run:
-1. raw: RollingSampler.step on N streams in this process (the server is up and idle), the
-   batched sampler's frames/s: what the engine could deliver with no server around it;
-2. realtime: N clients create a session each at once and read `pace=realtime` for S seconds:
+1. realtime: N clients create a session each at once and read `pace=realtime` for S seconds:
    delivered fps per session, inter-arrival gaps, lost and duplicated frames, time from
    POST /sessions to the first frame, and the server process's CPU;
-3. fast: N new sessions read `pace=fast` for a few seconds: the engine's frames/s through the
-   whole server (decode, encode, WebSocket), against phase 1: overhead = 1 - fast / raw.
+2. overhead, in `ROUNDS` rounds, each of
+   a. raw: RollingSampler.step on N streams in this process (the server is up and idle), the
+      batched sampler's frames/s: what the engine could deliver with no server around it,
+   b. fast: N new sessions read `pace=fast` for a few seconds: the engine's frames/s through
+      the whole server (decode, encode, WebSocket);
+   overhead = 1 - sum(fast) / sum(raw). The rounds alternate the two so that the machine's own
+   drift (this shared 2-core VM's speed varies by 20-30 % from minute to minute) falls on both
+   alike; `overhead_rounds` gives each round's ratio, their spread is the figure's noise.
 Memory: the server's resident set (RSS) when it is up and idle, and its peak while the N
 realtime sessions stream; their difference over N is what a session costs (an upper bound:
 the first session also pays the engine's one-off buffers, so two runs at different N give the
@@ -36,6 +40,8 @@ from tedi_core.checkpoint import load_model
 from tedi_server.frames import decode_message
 from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings
+
+ROUNDS = 5  # raw / fast alternations behind the overhead figure
 
 TARGETS = {  # at 8 sessions on the 2-core CPU (issue 5)
     "gap_ms_p99": 50.0,
@@ -156,6 +162,26 @@ async def _phase(
     return logs
 
 
+def _wait_idle(pid: int, timeout_s: float = 15.0) -> None:
+    """Until the process uses under 5 % of a core over 0.25 s (or `timeout_s` has passed)."""
+    deadline = time.perf_counter() + timeout_s
+    while time.perf_counter() < deadline:
+        before = cpu_seconds(pid)
+        time.sleep(0.25)
+        after = cpu_seconds(pid)
+        if before is None or after is None or after - before < 0.05 * 0.25:
+            return
+
+
+def _total_fps(logs: list[ClientLog]) -> float:
+    """Frames per second summed over the clients of one phase."""
+    return sum(
+        (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
+        for x in logs
+        if len(x.arrivals) > 1
+    )
+
+
 def _lost_and_duplicated(seqs: list[int]) -> tuple[int, int]:
     if not seqs:
         return 0, 0
@@ -169,7 +195,7 @@ def bench_server(
     seconds: float,
     checkpoint: str | None = None,
     threads: int = 2,
-    fast_seconds: float = 5.0,
+    fast_seconds: float = 15.0,
     log: Any = print,
     frames_per_step: int = 1,
     seeded: bool = False,
@@ -198,7 +224,7 @@ def bench_server(
             seeded,
             labels,
         )
-    errors = [x.error for x in realtime + fast if x.error]
+    errors = [x.error for x in realtime + [y for logs in fast for y in logs] if x.error]
     if errors:
         raise RuntimeError(f"{len(errors)} clients failed, first: {errors[0]}")
     fps = [
@@ -208,23 +234,23 @@ def bench_server(
     ]
     gaps = np.concatenate([np.diff(x.arrivals) for x in realtime]) * 1e3
     first = [(x.arrivals[0] - x.created) * 1e3 for x in realtime]
-    lost = sum(_lost_and_duplicated(x.seqs)[0] for x in realtime + fast)
-    dup = sum(_lost_and_duplicated(x.seqs)[1] for x in realtime + fast)
+    every = realtime + [x for logs in fast for x in logs]
+    lost = sum(_lost_and_duplicated(x.seqs)[0] for x in every)
+    dup = sum(_lost_and_duplicated(x.seqs)[1] for x in every)
     idle_rss, peak_rss = rss
     per_session = (
         None if idle_rss is None or peak_rss is None else round((peak_rss - idle_rss) / sessions, 2)
     )
-    fast_total = sum(
-        (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
-        for x in fast
-        if len(x.arrivals) > 1
-    )
+    fast_fps = [_total_fps(logs) for logs in fast]
+    fast_total, raw_total = statistics.fmean(fast_fps), statistics.fmean(raw)
+    overhead = 1 - fast_total / raw_total
     report: dict[str, Any] = {
         "sessions": sessions,
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
         "precision": Settings().precision,
+        "traced": Settings().trace,
         "frames_per_step": frames_per_step,
         "seeded": seeded,
         "labels": labels,
@@ -239,8 +265,9 @@ def bench_server(
         "first_frame_ms_max": round(max(first), 1),
         "server_cpu_percent": None if cpu is None else round(cpu, 1),
         "engine_fps_fast": round(fast_total, 1),
-        "sampler_fps_raw": round(raw, 1),
-        "overhead_ratio": round(1 - fast_total / raw, 3),
+        "sampler_fps_raw": round(raw_total, 1),
+        "overhead_ratio": round(overhead, 3),
+        "overhead_rounds": [round(1 - f / r, 3) for f, r in zip(fast_fps, raw, strict=True)],
         "rss_mb_idle": None if idle_rss is None else round(idle_rss, 1),
         "rss_mb": None if peak_rss is None else round(peak_rss, 1),
         "rss_mb_per_session": per_session,
@@ -250,7 +277,7 @@ def bench_server(
         "gap_ms_p99 < 50": float(np.percentile(gaps, 99)) < TARGETS["gap_ms_p99"],
         "lost == 0": lost == 0,
         "first_frame_ms_p50 < 200": statistics.median(first) < TARGETS["first_frame_ms_p50"],
-        "overhead_ratio < 0.10": 1 - fast_total / raw < TARGETS["overhead_ratio"],
+        "overhead_ratio < 0.10": overhead < TARGETS["overhead_ratio"],
     }
     return report
 
@@ -268,33 +295,47 @@ def _measure(
     seeded: bool,
     labels: dict[str, Any],
 ) -> tuple[
-    float, list[ClientLog], list[ClientLog], float | None, tuple[float | None, float | None]
+    list[float],
+    list[ClientLog],
+    list[list[ClientLog]],
+    float | None,
+    tuple[float | None, float | None],
 ]:
     idle_rss = rss_mb(pid)
-    settings = Settings()  # TEDI_DEVICE and TEDI_PRECISION, as the server read them
-    device = settings.device
-    log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB); raw sampler, {sessions} streams")
-    import torch  # the raw phase runs here, with the server's thread count
+    settings = Settings()  # TEDI_DEVICE, TEDI_PRECISION and TEDI_TRACE, as the server read them
+    log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB)")
+    import torch  # the raw phases run here, with the server's thread count
 
     torch.set_num_threads(threads)
-    model = load_model(checkpoint, device=device)
+    model = load_model(checkpoint, device=settings.device)
     ids = model.config.vocabulary.encode(labels["action"]) if "action" in labels else None
-    raw = bench_sampler(
-        model,
-        [sessions],
-        [s],
-        steps=30,
-        precision=settings.precision,
-        labels=ids,
-        guidance=labels.get("guidance"),
-    )
-    raw_fps = raw[0].frames_per_s_total
+
+    def raw_fps() -> float:
+        rows = bench_sampler(
+            model,
+            [sessions],
+            [s],
+            steps=50,
+            precision=settings.precision,
+            labels=ids,
+            guidance=labels.get("guidance"),
+            traced=settings.trace,
+        )
+        return rows[0].frames_per_s_total
+
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
+    _wait_idle(pid)  # a server that has just started is still tracing and filling its pool
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
         realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s, seeded, labels))
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
-    log(f"fast phase: {sessions} sessions for {fast_seconds:g} s")
-    fast = asyncio.run(_phase(url, sessions, "fast", fast_seconds, s, seeded, labels))
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
-    return raw_fps, realtime, fast, cpu, (idle_rss, peak.peak)
+    raw, fast = [], []
+    for r in range(ROUNDS):
+        log(f"overhead round {r + 1}/{ROUNDS}: raw sampler, then {sessions} fast sessions")
+        _wait_idle(pid)  # the server refills its warm pool after each phase: not during raw
+        raw.append(raw_fps())
+        fast.append(
+            asyncio.run(_phase(url, sessions, "fast", fast_seconds / ROUNDS, s, seeded, labels))
+        )
+    return raw, realtime, fast, cpu, (idle_rss, peak.peak)

@@ -15,6 +15,15 @@ pass: the network's kernels release the GIL, so on two cores the decoding is nea
 time, in order; `Session.in_flight` counts its frames, so the lookahead is not overrun, and
 `locked` waits for it first, so a request always sees a session's frames and stream agree.
 
+Tracing (TEDI_TRACE, on by default). Between two kernels of an eager forward pass the engine
+thread runs Python and needs the GIL back; whenever the decoder thread or the event loop holds
+it then, the engine waits (up to the 5 ms switch interval). So the samplers run the network as
+a TorchScript trace (tedi_core/traced.py), which holds no GIL for the whole pass. Measured with
+`tedi-bench server` on the 2-core CPU, 8 sessions, bfloat16, in one session of runs: overhead
+3-10 % traced against 12.5 % eager, and 26-27 fps per session against 22 (the raw sampler
+there: 250 fps traced, 207 eager). `start` makes the trace (`prepare`, 0.3 s for the default
+model) before the server takes its first request.
+
 Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
 of new sessions shares those passes with every other session: on the 2-core CPU eight sessions
 created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
@@ -66,6 +75,7 @@ class Engine:
         foot_lock: FootLockConfig | None = None,
         precision: Precision = "float32",
         warm_pool: int = 0,
+        traced: bool = False,
     ) -> None:
         self.model = model
         self.metrics = metrics
@@ -75,7 +85,7 @@ class Engine:
         self.foot_lock = foot_lock  # None: streams go out as generated
         self.conditioned = model.config.unet.conditioned  # frames carry their labels
         self.samplers = {
-            s: RollingSampler(model, s, device=self.device, precision=precision)
+            s: RollingSampler(model, s, device=self.device, precision=precision, traced=traced)
             for s in model.config.frames_per_step
         }
         k = model.config.window
@@ -98,6 +108,8 @@ class Engine:
 
     # -- life cycle -------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        for sampler in self.samplers.values():
+            sampler.prepare()  # the network's trace, before the server takes its first request
         self._loop = loop
         self._thread = threading.Thread(target=self._run, name="tedi-engine", daemon=True)
         self._thread.start()

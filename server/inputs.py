@@ -63,7 +63,15 @@ def _check_length(n: int, fps: float, model: TediModel, max_frames: int, what: s
     """413 if n frames at `fps` are more than max_frames at the model's fps (Motion.resample's
     length, computed before any resampling)."""
     rate = model.config.fps
-    m = n if math.isclose(fps, rate, rel_tol=1e-6) else math.floor((n - 1) * rate / fps + 1e-6) + 1
+    span = (n - 1) * rate / fps  # frames after the first at the model's rate; inf at tiny fps
+    if not math.isfinite(span) or span + 1 > max_frames:
+        raise ApiError(
+            413,
+            f"{what} has {n} frames at {fps:g} fps: more than the limit of {max_frames} at "
+            f"{rate:g} fps",
+            limit_frames=max_frames,
+        )
+    m = n if math.isclose(fps, rate, rel_tol=1e-6) else math.floor(span + 1e-6) + 1
     if m > max_frames:
         raise ApiError(
             413,

@@ -65,6 +65,11 @@ class Settings(BaseSettings):
         description="the network's arithmetic: bfloat16 steps batches of 8 about 1.5x faster on "
         "a CPU with bf16 units, but streams are no longer bit-identical across batches",
     )
+    trace: bool = Field(
+        True,
+        description="run the network as a TorchScript trace: the same frames, but the forward "
+        "pass holds no GIL, so the event loop and the decoder thread do not stall the engine",
+    )
     warmup_steps: int = Field(
         4, ge=1, description="forward passes that lower a new session's buffer to the staircase"
     )

@@ -37,6 +37,10 @@ slower. Its outputs differ from float32 ones in the last bits, and may depend on
 stream shares (the kernels block by batch size), so only float32 keeps a stream bit-identical
 alone and in any batch, and across servers for snapshots.
 
+Tracing. `traced=True` runs the network's steady and guided passes as a TorchScript trace
+(traced.py): the same x0 (bit for bit in float32), but the whole forward pass runs with the GIL
+released, so a server's other threads no longer stall the engine between kernels.
+
 Labels. With a conditioned model every buffer position carries an action id and a style id
 (Stream.labels (2, K); 0 is "no label", labels.py). A frame gets its labels when it is pushed
 into the buffer, from the stream's label plan: set_labels(stream, ids, frame=n) makes frames from
@@ -83,7 +87,8 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.denoiser import Denoiser
 from tedi_core.labels import NULL
 from tedi_core.schedule import NoiseSchedule, staircase
-from tedi_core.unet import LevelConditioning
+from tedi_core.traced import TracedNetwork
+from tedi_core.unet import LevelConditioning, Unet1D
 
 DEFAULT_MARGIN = 5
 Precision = Literal["float32", "bfloat16"]
@@ -135,6 +140,7 @@ class RollingSampler:
         smoothing: int | None = None,
         precision: Precision = "float32",
         guidance: float | None = None,
+        traced: bool = False,
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -153,8 +159,13 @@ class RollingSampler:
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
         self.conditioned = model.config.unet.conditioned
         self._label_conds: OrderedDict[bytes, LevelConditioning] = OrderedDict()
+        # the network as a TorchScript trace (traced.py); another module (a test's) runs eagerly
+        self.traced = traced and isinstance(self.network, Unet1D)
         self.denoiser = Denoiser(
-            self.network, self.schedule, model.config.target, model.config.skip_power
+            TracedNetwork(self.network) if self.traced else self.network,
+            self.schedule,
+            model.config.target,
+            model.config.skip_power,
         )
         advised = model.metadata.get("sampling", {})
         self.guidance = float(advised.get("guidance", 1.0) if guidance is None else guidance)
@@ -305,6 +316,16 @@ class RollingSampler:
         return stream.label_plan[max(earlier)].clone() if earlier else stream.label_base.clone()
 
     # -- stepping ---------------------------------------------------------------------------
+    @torch.inference_mode()
+    def prepare(self) -> None:
+        """Make a traced sampler's trace now, so that the first stream's first step does not
+        pay for it; nothing for an eager sampler."""
+        if not self.traced:
+            return
+        x = torch.zeros(1, self.channels, self.k, device=self.device)
+        with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
+            self.denoiser(x, self.stairs[None], cond=self.steady_cond)
+
     @torch.inference_mode()
     def step(self, streams: list[Stream]) -> list[StepOutput]:
         """One forward pass for all `streams`; each gives s frames (emitted or not)."""

@@ -37,15 +37,17 @@ def bench_sampler(
     precision: Precision = "float32",
     labels: Tensor | None = None,
     guidance: float | None = None,
+    traced: bool = False,
 ) -> list[SamplerBenchRow]:
     """Seconds per step of `streams` streams; `labels` (2,) ids and `guidance` as in
-    RollingSampler.start (a conditioned model's streams at w != 1 cost two network rows)."""
+    RollingSampler.start (a conditioned model's streams at w != 1 cost two network rows);
+    `traced` runs the network as a TorchScript trace, as the server does (traced.py)."""
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []
     device = next(model.network.parameters()).device  # where load_model put it
     for s in frames_per_step or model.config.frames_per_step:
-        sampler = RollingSampler(model, s, device=device, precision=precision)
+        sampler = RollingSampler(model, s, device=device, precision=precision, traced=traced)
         for b in streams:
             batch = [sampler.start(seed, labels=labels, guidance=guidance) for seed in range(b)]
             for _ in range(sampler.warmup_steps(batch[0]) + 2):

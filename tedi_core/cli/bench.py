@@ -118,15 +118,22 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p = sub.add_parser(
         "server",
         help="start tedi-serve and N WebSocket clients on loopback; delivered fps, gaps, loss",
-        description="Start a tedi-serve process, time the raw batched sampler for N streams, "
-        "then run N realtime clients for --seconds (fps per session, inter-arrival gaps, lost "
-        "and duplicated frames, time to first frame, server CPU, server RSS idle and with N "
-        "sessions) and N as-fast-as-possible clients (the server's frames/s against the raw "
-        "sampler's: its overhead). TEDI_DEVICE picks the device, as for tedi-serve.",
+        description="Start a tedi-serve process, run N realtime clients for --seconds (fps per "
+        "session, inter-arrival gaps, lost and duplicated frames, time to first frame, server "
+        "CPU, server RSS idle and with N sessions), then five rounds of the raw batched sampler "
+        "for N streams against N as-fast-as-possible clients (the server's frames/s against the "
+        "raw sampler's: its overhead). TEDI_DEVICE, TEDI_PRECISION and TEDI_TRACE set the "
+        "server and the raw sampler alike, as for tedi-serve.",
     )
     p.add_argument("--sessions", type=int, default=8, help="concurrent sessions (default 8)")
     p.add_argument("--seconds", type=float, default=20.0, help="realtime phase (default 20)")
-    p.add_argument("--fast-seconds", type=float, default=5.0, help="fast phase (default 5)")
+    p.add_argument(
+        "--fast-seconds",
+        type=float,
+        default=15.0,
+        help="the fast phases in all, split over 5 rounds that alternate with the raw sampler "
+        "(default 15)",
+    )
     p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the server (1)")
     p.add_argument(

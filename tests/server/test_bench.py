@@ -38,6 +38,11 @@ def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) ->
     )
     report = bench_server(2, 1.0, str(path), threads=1, fast_seconds=1.0, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0
+    assert report["traced"] is True  # TEDI_TRACE's default, in the server and the raw sampler
+    assert len(report["overhead_rounds"]) == 5
+    assert (
+        min(report["overhead_rounds"]) <= report["overhead_ratio"] <= max(report["overhead_rounds"])
+    )
     if Path("/proc/self/status").exists():
         assert report["rss_mb"] >= report["rss_mb_idle"] > 10
         per = (report["rss_mb"] - report["rss_mb_idle"]) / 2

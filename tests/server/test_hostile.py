@@ -26,7 +26,11 @@ from tests.server.test_soak import tiny_checkpoint
 from tests.synthetic import synthetic_clip
 
 CORPUS = Path(__file__).parent / "hostile"
-REFUSED = {"bomb-frame-time.bvh": 413, "fps-bomb.json": 413}  # every other file: 422
+REFUSED = {  # every other file: 422
+    "bomb-frame-time.bvh": 413,
+    "fps-bomb.json": 413,
+    "fps-denormal.json": 413,  # its resampled length overflows a float: was a 500
+}
 SECONDS = 5.0  # the longest any refusal may take on a busy 2-core CPU
 BODY_TIMEOUT_S = 2.0
 MAX_PEAK_GROWTH_MB = 300.0  # the server's peak RSS over the whole module, above its start
