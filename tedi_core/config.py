@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 from tedi_core.denoiser import TARGETS, Target
 from tedi_core.labels import Vocabulary
+from tedi_core.rootframe import ROOT_FRAMES, RootFrame
 from tedi_core.unet import UnetConfig
 
 LossKind = Literal["l1", "l2"]
@@ -37,6 +38,7 @@ class ModelConfig:
     target: Target = "skip"  # what the network outputs: "x0" (paper), "skip" or "v" (denoiser.py)
     skip_power: float = 100.0  # with target "skip": x0 = abar**skip_power * x + F
     vocabulary: Vocabulary = field(default_factory=Vocabulary)  # labels known; empty: none
+    root_frame: RootFrame = "world"  # the network's root displacement: "world" or "heading" axes
 
     def __post_init__(self) -> None:
         if self.window < 8:
@@ -48,6 +50,8 @@ class ModelConfig:
                 raise ValueError(f"window {self.window} is not a multiple of frames_per_step {s}")
         if self.target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {self.target!r}")
+        if self.root_frame not in ROOT_FRAMES:
+            raise ValueError(f"root_frame must be one of {ROOT_FRAMES}, got {self.root_frame!r}")
         if (self.unet.num_actions, self.unet.num_styles) != (
             len(self.vocabulary.actions),
             len(self.vocabulary.styles),
@@ -74,6 +78,7 @@ class ModelConfig:
             "target": self.target,
             "skip_power": self.skip_power,
             "vocabulary": self.vocabulary.to_dict(),
+            "root_frame": self.root_frame,
         }
 
     @classmethod
@@ -86,6 +91,7 @@ class ModelConfig:
             target=data.get("target", "x0"),
             skip_power=float(data.get("skip_power", 100.0)),
             vocabulary=Vocabulary.from_dict(data.get("vocabulary")),
+            root_frame=data.get("root_frame", "world"),
         )
 
 

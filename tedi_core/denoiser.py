@@ -22,6 +22,10 @@ from x_l, and the network's output is scaled by c_out = sqrt(1 - abar). Near lev
 network's error reaches x0 scaled down (by 0.08 at level 4 of 96), so pinned and nearly clean
 frames are carried through almost exactly by any network width, while at the top levels it is
 the paper's x0 prediction; F's target has unit variance at every level.
+
+With a `heading` frame (ModelConfig.root_frame = "heading", rootframe.py) the two root
+displacement channels of F are read in the body's heading frame and turned into world axes
+before they enter the x0 estimate; the skip part, x_l, is in world axes already.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from tedi_core.rootframe import HeadingFrame
 from tedi_core.schedule import NoiseSchedule
 from tedi_core.unet import LevelConditioning
 
@@ -40,13 +45,19 @@ TARGETS: tuple[Target, ...] = ("x0", "skip", "v")
 
 class Denoiser:
     def __init__(
-        self, network: nn.Module, schedule: NoiseSchedule, target: Target, skip_power: float = 100.0
+        self,
+        network: nn.Module,
+        schedule: NoiseSchedule,
+        target: Target,
+        skip_power: float = 100.0,
+        heading: HeadingFrame | None = None,
     ) -> None:
         if target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
         self.network = network
         self.schedule = schedule
         self.target = target
+        self.heading = heading  # None: the network's root displacement is in world axes
         abar = schedule.alphas_cumprod.double()
         if target == "v":
             self.skip = abar.sqrt().float()  # (T,) c_skip
@@ -71,8 +82,15 @@ class Denoiser:
         else:
             out = self.network(x, levels)
         if self.target == "x0":
-            return out
-        c_skip = self.skip.to(x.device)[levels].unsqueeze(1)  # (B or 1, 1, K)
-        if self.target == "skip":
-            return c_skip * x + out
-        return c_skip * x + self.out.to(x.device)[levels].unsqueeze(1) * out
+            x0 = out
+            skip_xz = None
+        else:
+            c_skip = self.skip.to(x.device)[levels].unsqueeze(1)  # (B or 1, 1, K)
+            if self.target == "v":
+                out = self.out.to(x.device)[levels].unsqueeze(1) * out
+            x0 = c_skip * x + out
+            skip_xz = c_skip * x[:, :2]
+        if self.heading is None:
+            return x0
+        world = self.heading.to_world(out[:, :2], x0)  # root_xz is channels 0-1 (features.py)
+        return torch.cat([world if skip_xz is None else skip_xz + world, x0[:, 2:]], dim=1)

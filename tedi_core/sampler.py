@@ -86,6 +86,7 @@ from torch import Tensor
 from tedi_core.checkpoint import TediModel
 from tedi_core.denoiser import Denoiser
 from tedi_core.labels import NULL
+from tedi_core.rootframe import heading_frame
 from tedi_core.schedule import NoiseSchedule, staircase
 from tedi_core.traced import TracedNetwork
 from tedi_core.unet import LevelConditioning, Unet1D
@@ -166,6 +167,7 @@ class RollingSampler:
             self.schedule,
             model.config.target,
             model.config.skip_power,
+            heading_frame(model.config.root_frame, model.skeleton, model.layout, model.normalizer),
         )
         advised = model.metadata.get("sampling", {})
         self.guidance = float(advised.get("guidance", 1.0) if guidance is None else guidance)

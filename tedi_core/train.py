@@ -54,6 +54,7 @@ from tedi_core.features import FeatureLayout
 from tedi_core.labels import NULL
 from tedi_core.losses import LossTerms, TediLoss
 from tedi_core.normalizer import Normalizer
+from tedi_core.rootframe import heading_frame
 from tedi_core.rotations import sixd_to_matrix
 from tedi_core.schedule import NoiseSchedule, staircase
 from tedi_core.unet import Unet1D
@@ -221,6 +222,14 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(train_cfg.seed * 1000 + dist.rank)
         self.fingerprint = data_fingerprint(corpus, train_cfg.val_fraction)
 
+    def _denoiser(self, network: nn.Module) -> Denoiser:
+        heading = heading_frame(
+            self.model_cfg.root_frame, self.corpus.skeleton, self.layout, self.normalizer
+        )
+        return Denoiser(
+            network, self.schedule, self.target, self.model_cfg.skip_power, heading=heading
+        )
+
     def _warm_start(self, init: dict[str, Any]) -> None:
         """Weights of a trained model of the same network; only label tables may be new."""
         weights = {k: v.float() for k, v in init["weights"].items()}
@@ -312,7 +321,7 @@ class Trainer:
         ).to(self.device)
         noise = torch.randn(x0.shape, generator=self.generator).to(self.device)
         x_t = self.schedule.q_sample(x0, levels, noise)
-        denoiser = Denoiser(trained, self.schedule, self.target, self.model_cfg.skip_power)
+        denoiser = self._denoiser(trained)
         if labels is not None:
             labels = self._drop_labels(labels).to(self.device)
         terms = self.loss(denoiser(x_t, levels, labels=labels), x0)
@@ -435,12 +444,7 @@ class Trainer:
             ).to(self.device)
             noise = torch.randn(x0.shape, generator=gen).to(self.device)
             x_t = self.schedule.q_sample(x0, levels, noise)
-            terms = self.loss(
-                Denoiser(network, self.schedule, self.target, self.model_cfg.skip_power)(
-                    x_t, levels, labels=labels
-                ),
-                x0,
-            )
+            terms = self.loss(self._denoiser(network)(x_t, levels, labels=labels), x0)
             for k, v in terms.as_floats().items():
                 totals[k] = totals.get(k, 0.0) + v * len(chunk) / count
         return {("val_loss" if k == "total" else f"val_{k}"): v for k, v in totals.items()}

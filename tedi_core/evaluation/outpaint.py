@@ -19,6 +19,7 @@ from torch import Tensor
 
 from tedi_core.checkpoint import TediModel
 from tedi_core.denoiser import Denoiser
+from tedi_core.rootframe import heading_frame
 from tedi_core.schedule import NoiseSchedule
 
 
@@ -44,7 +45,10 @@ def outpaint_features(
     k = model.config.window
     hop = k // 2
     schedule = NoiseSchedule(k)
-    denoiser = Denoiser(model.network, schedule, model.config.target, model.config.skip_power)
+    heading = heading_frame(model.config.root_frame, model.skeleton, model.layout, model.normalizer)
+    denoiser = Denoiser(
+        model.network, schedule, model.config.target, model.config.skip_power, heading
+    )
     gens = [torch.Generator().manual_seed(seed) for seed in seeds]
     c = model.layout.channels
     known: Tensor | None = None  # (B, C, k - hop) clean normalised frames
