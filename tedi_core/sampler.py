@@ -370,6 +370,10 @@ class RollingSampler:
         streams with labels and w != 1 (and streams without labels) need, in one forward."""
         labels = torch.stack([_labels(st) for st in streams])  # (B, 2, K)
         labelled = labels.flatten(1).ne(NULL).any(dim=1).tolist()
+        if not any(labelled):  # the unlabelled row of every stream, in the order given
+            if steady:
+                return self.denoiser(x, self.stairs[None], cond=self.steady_cond)
+            return self.denoiser(x, levels, labels=labels)
         scales = [st.guidance for st in streams]
         rows_c = [b for b, (lab, w) in enumerate(zip(labelled, scales, strict=True)) if lab and w]
         rows_u = [
