@@ -492,8 +492,8 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             f"Every minute at least half the real walking median: {', '.join(above) or 'none'}; "
             f"below it in some minute: {', '.join(below) or 'none'}. No stream froze (largest "
             f"frozen share {frozen:.2f}). The joints keep moving, but the root covers "
-            f"{min(ground):.2f}-{max(ground):.2f} of the real ground speed of its action: the "
-            "character walks and runs nearly on the spot (docs/model-card.md, known limits).",
+            f"{min(ground):.2f}-{max(ground):.2f} of the real ground speed of its action "
+            "(docs/model-card.md, known limits).",
             "",
             "![long streams](figures/labels-long.png)",
             "",

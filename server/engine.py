@@ -19,9 +19,9 @@ Tracing (TEDI_TRACE, on by default). Between two kernels of an eager forward pas
 thread runs Python and needs the GIL back; whenever the decoder thread or the event loop holds
 it then, the engine waits (up to the 5 ms switch interval). So the samplers run the network as
 a TorchScript trace (tedi_core/traced.py), which holds no GIL for the whole pass. Measured with
-`tedi-bench server` on the 2-core CPU, 8 sessions, bfloat16, in one session of runs: overhead
-3-10 % traced against 12.5 % eager, and 26-27 fps per session against 22 (the raw sampler
-there: 250 fps traced, 207 eager). `start` makes the trace (`prepare`, 0.3 s for the default
+`tedi-bench server` on the 2-core CPU, 8 sessions, bfloat16: overhead 3-10 % traced (three
+runs) against 12.5 % eager at s = 1, and 5.8 % against 17.3 % at s = 2 (each the mean of five
+alternating rounds; README). `start` makes the trace (`prepare`, 0.3 s for the default
 model) before the server takes its first request.
 
 Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
