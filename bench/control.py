@@ -83,9 +83,15 @@ def trajectory_run(model: TediModel, primer: Primer, seed: int) -> dict[str, flo
     motion = generate_motion(model, n + length, seed, primer, trajectory=Trajectory(n, xz.float()))
     got = motion.root_positions[n:, [0, 2]]
     dist = (got - xz).norm(dim=-1) / model.skeleton.size()
+    # the shape alone: the generated path moved to start where the requested one does (the
+    # stream walks on from the primer for n frames before the path begins; see the model card)
+    shape = (got - got[0] + xz[0] - xz).norm(dim=-1) / model.skeleton.size()
     return {
         "path_error_mean": float(dist.mean()),
         "path_error_max": float(dist.max()),
+        "shape_error_mean": float(shape.mean()),
+        "shape_error_max": float(shape.max()),
+        "offset_at_start": float(dist[0]),
         "path_length": float(speed * length / model.skeleton.size()),
         "frames": length,
     }
