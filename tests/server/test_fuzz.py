@@ -7,6 +7,7 @@ schema declares, and a session streaming next to it all the while loses no frame
 
 from __future__ import annotations
 
+import traceback
 from collections.abc import Iterator
 from typing import Any
 from urllib.parse import urlencode
@@ -123,7 +124,8 @@ def test_every_operation_answers_as_its_schema_says_and_no_frame_is_lost(
         try:
             _fuzz(operation, fuzzed, pool)
         except (Exception, BaseExceptionGroup) as err:  # all operations run, all failures shown
-            failures.append(f"{operation.label}: {err}")
+            detail = "".join(traceback.format_exception(err))[-4000:]  # the sub-exceptions too
+            failures.append(f"{operation.label}: {err}\n{detail}")
     assert len(labels) >= 13, labels
     assert not failures, "\n\n".join(failures)
     watcher.finish()
