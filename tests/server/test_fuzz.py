@@ -111,6 +111,13 @@ def _fuzz(operation: Any, fuzzed: LiveServer, pool: list[dict[str, Any]]) -> Non
     run()
 
 
+# schemathesis's own case strategies call `random` now and then, and hypothesis deprecates that
+# with a warning that the "error" filter turned into an intermittent failure (of whichever
+# operation drew it, then "inconsistent data generation" on replay): not ours to fix
+@pytest.mark.filterwarnings(
+    "ignore:Do not use the `random` module inside strategies"
+    ":hypothesis.errors.HypothesisDeprecationWarning"
+)
 def test_every_operation_answers_as_its_schema_says_and_no_frame_is_lost(
     fuzzed: LiveServer, pool: list[dict[str, Any]]
 ) -> None:
