@@ -70,10 +70,7 @@ class ClipChainer:
         self.blend = blend
         self.layout = FeatureLayout(skeleton.num_joints)
         self.top_joints = [j for j, p in enumerate(skeleton.parents) if p < 0]
-        chain = [skeleton.root]  # the joints from the root up to its top joint
-        while skeleton.parents[chain[-1]] >= 0:
-            chain.append(skeleton.parents[chain[-1]])
-        self.root_chain = chain[::-1]  # top first
+        self.root_chain = skeleton.root_chain()
         pose = torch.zeros(self.layout.channels, dtype=torch.bool)
         pose[self.layout.root_height] = True
         pose[self.layout.rotations] = True

@@ -39,10 +39,7 @@ class HeadingFrame:
     """Turns (B, 2, K) heading-frame displacement outputs into world axes, per frame."""
 
     def __init__(self, skeleton: Skeleton, layout: FeatureLayout, normalizer: Normalizer) -> None:
-        chain = [skeleton.root]  # the joints from the root up to its top joint
-        while skeleton.parents[chain[-1]] >= 0:
-            chain.append(skeleton.parents[chain[-1]])
-        self.chain = chain[::-1]  # top first
+        self.chain = skeleton.root_chain()
         self.layout = layout
         self.mean = normalizer.mean
         self.std = normalizer.std

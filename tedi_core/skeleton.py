@@ -101,6 +101,14 @@ class Skeleton:
                 depth[j] = depth[p] + lengths[j]
         return float(depth.max()) or 1.0
 
+    def root_chain(self) -> list[int]:
+        """The joints from the top joint down to the root, top first: composing their local
+        rotations gives the root's world rotation."""
+        chain = [self.root]
+        while self.parents[chain[-1]] >= 0:
+            chain.append(self.parents[chain[-1]])
+        return chain[::-1]
+
     def body_joints(self) -> list[int]:
         """The root and every joint below it: the body, without static carrier joints above it."""
         return [j for j in range(self.num_joints) if self._below_root(j)]
