@@ -106,7 +106,7 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 async def _client(
-    url: str,
+    http: httpx.AsyncClient,
     ws_url: str,
     pace: str,
     seconds: float,
@@ -116,7 +116,7 @@ async def _client(
     labels: dict[str, Any],
 ) -> None:
     try:
-        async with httpx.AsyncClient(base_url=url, timeout=30) as http:
+        async with http:
             log.created = time.perf_counter()
             body: dict[str, Any] = {"frames_per_step": s, **labels}
             if seed is not None:  # a seeded session warms from scratch (no warm pool)
@@ -153,10 +153,14 @@ async def _phase(
 ) -> list[ClientLog]:
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
+    # Every client's HTTP client is made before any clock starts: making one costs this
+    # process some 30 ms of CPU (an SSL context, even for http), and made inside the clients
+    # they would run one after another and count the others' against the server's first frame.
+    https = [httpx.AsyncClient(base_url=url, timeout=30) for _ in range(sessions)]
     await asyncio.gather(
         *(
-            _client(url, ws_url, pace, seconds, i if seeded else None, s, log, labels)
-            for i, log in enumerate(logs)
+            _client(http, ws_url, pace, seconds, i if seeded else None, s, log, labels)
+            for i, (http, log) in enumerate(zip(https, logs, strict=True))
         )
     )
     return logs

@@ -29,10 +29,12 @@ of new sessions shares those passes with every other session: on the 2-core CPU 
 created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
 engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase, each
 from a fresh random seed, and a session created with no seed or primer takes one (`take_warm`,
-which puts its labels on at once): its first frame is one step away. A pooled stream is the
-stream a session created with its seed would have, up to float rounding (the pool warms streams
-in batches, and the CPU kernels may round a batch differently from a single stream), so the
-seed a session reports still reproduces its (unlabelled) motion.
+which puts its labels on at once): its first frame is one step away. The pool is refilled only
+while no new session awaits its first client (`AWAIT_CLIENT_S`): in a burst of creations a
+refill pass would run ahead of the new sessions' first steps (it cost a lone session 30 ms).
+A pooled stream is the stream a session created with its seed would have, up to float rounding
+(the pool warms streams in batches, and the CPU kernels may round a batch differently from a
+single stream), so the seed a session reports still reproduces its (unlabelled) motion.
 """
 
 from __future__ import annotations
@@ -163,7 +165,6 @@ class Engine:
             seed, stream = self._pool[s].popleft()
         except IndexError:
             return None
-        self.wake()  # refill when idle
         sampler = self.samplers[s]
         if labels is not None and bool(labels.any()):
             sampler.set_labels(stream, labels, stream.head)
@@ -244,6 +245,8 @@ class Engine:
         """Refill the warm pool while no session wants frames; True if it did some work."""
         if not self.warm_pool:
             return False
+        if any(x.awaiting_client(AWAIT_CLIENT_S) for x in list(self.sessions.values())):
+            return False  # a burst of creations: their first frames come before the pool
         try:
             return self._refill_pool()
         except Exception:
@@ -388,6 +391,7 @@ class Engine:
 
 
 MAX_FAILURES = 3  # a session whose step fails alone this many times in a row is closed
+AWAIT_CLIENT_S = 2.0  # a new session holds the pool's refill this long while no client is on
 
 
 def _ids(out: StepOutput) -> Tensor:

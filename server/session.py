@@ -92,12 +92,14 @@ class Session:
         self.clients: dict[int, ClientCursor] = {}
         self.client_ids = itertools.count(1)
         self.created = time.time()
+        self.started = time.monotonic()
         self.last_active = time.monotonic()
         self.closed = False
         self.error: str | None = None  # why the engine gave up on this session (closed too)
         self.failures = 0  # consecutive steps of this session that raised on their own
         self.in_flight = 0  # frames stepped and being decoded (engine.py), not yet appended
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
+        self.watched = False  # some client has connected (awaiting_client)
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------
@@ -111,7 +113,8 @@ class Session:
             return self.next_seq
         if not self.clients:
             return self.offset + 1 if self.next_seq == self.offset else self.next_seq
-        return max(c.cursor for c in self.clients.values()) + lookahead
+        watchers = list(self.clients.values())  # one atomic copy: the loop adds and removes
+        return max(c.cursor for c in watchers) + lookahead if watchers else self.next_seq
 
     def append(self, frames: list[Frame], origin: Tensor) -> None:
         """Engine thread, under the lock: new frames at next_seq.."""
@@ -143,6 +146,7 @@ class Session:
     def add_client(self, cursor: int, realtime: bool) -> int:
         cid = next(self.client_ids)
         self.clients[cid] = ClientCursor(cursor, realtime)
+        self.watched = True
         self.touch()
         return cid
 
@@ -157,6 +161,11 @@ class Session:
     def live_seq(self) -> int:
         """Where a client that does not resume starts: the first frame no client has had."""
         return max(self.sent_seq, self.oldest_seq())
+
+    def awaiting_client(self, within_s: float) -> bool:
+        """Created less than `within_s` ago and no client has connected yet: its first client
+        is on the way (the engine keeps the CPU free for it, engine.py "Warm pool")."""
+        return not self.watched and not self.closed and time.monotonic() - self.started < within_s
 
     def idle_for(self) -> float:
         return 0.0 if self.clients else time.monotonic() - self.last_active

@@ -79,20 +79,23 @@ async def serve_stream(
         await ws.close(CLOSE_FULL, f"{len(session.clients)} clients watch this session already")
         return
     fmt: WireFormat = "msgpack" if wire == "msgpack" else "json"
-    with state.engine.lock:  # a consistent view of the ring while choosing the first seq
-        if resume is None:
-            cursor = session.live_seq()
-        else:
-            cursor = resume + 1
-            oldest = session.oldest_seq()
-            if cursor < oldest or cursor > session.next_seq:
-                reason = (
-                    f"frame {cursor} is no longer kept (oldest {oldest})"
-                    if cursor < oldest
-                    else f"frame {cursor} was never generated (next {session.next_seq})"
-                )
-                cursor = -1
-        client = session.add_client(cursor, pace == "realtime") if cursor >= 0 else -1
+    # No engine lock here: the event loop would wait out a whole tick for it (a forward pass,
+    # tens of ms), and every other request and stream with it. None is needed: the ring only
+    # grows at its end (and drops its oldest frames), next_seq only grows, and each is read
+    # once, so the first seq chosen is the one a client connecting a moment earlier would get.
+    if resume is None:
+        cursor = session.live_seq()
+    else:
+        cursor = resume + 1
+        oldest = session.oldest_seq()
+        if cursor < oldest or cursor > session.next_seq:
+            reason = (
+                f"frame {cursor} is no longer kept (oldest {oldest})"
+                if cursor < oldest
+                else f"frame {cursor} was never generated (next {session.next_seq})"
+            )
+            cursor = -1
+    client = session.add_client(cursor, pace == "realtime") if cursor >= 0 else -1
     if client < 0:
         await ws.close(CLOSE_GONE, reason)
         return

@@ -131,6 +131,27 @@ def test_reconnect_with_resume_gives_no_gap_and_no_duplicate(live: LiveServer) -
     assert again == before[10:15]
 
 
+def test_a_client_connects_while_the_engine_holds_its_lock(live: LiveServer) -> None:
+    """Connecting never waits for the engine's lock (held for a whole tick): the event loop
+    would wait with it, and every other request and stream too."""
+    s = live.create(seed=5)
+    with connect(live.stream_url(s, pace="fast")) as ws:
+        hello(ws)
+        before = frames(ws, 3)
+    last = before[-1]["seq"]
+    engine = live.app.state.tedi.engine
+    with engine.lock:  # as a tick does
+        with connect(live.stream_url(s, pace="fast", resume=last)) as ws:
+            msg = decode_message(ws.recv(timeout=5))  # TimeoutError if the loop waits
+            assert msg["type"] == "hello" and msg["next_seq"] == last + 1
+            assert live.http.get("/healthz").status_code == 200  # and the loop is free
+        with connect(live.stream_url(s, pace="fast")) as ws:
+            assert decode_message(ws.recv(timeout=5))["next_seq"] >= last + 1
+    with connect(live.stream_url(s, pace="fast", resume=last)) as ws:
+        hello(ws)
+        assert [m["seq"] for m in frames(ws, 3)] == list(range(last + 1, last + 4))
+
+
 def test_a_slow_reader_loses_nothing_and_does_not_hold_up_another_session(
     live: LiveServer,
 ) -> None:

@@ -71,3 +71,18 @@ def test_a_labelled_session_from_the_pool_carries_its_labels_from_its_first_fram
         with connect(live.stream_url(session, pace="fast")) as ws:
             hello(ws)
             assert {m["action"] for m in frames(ws, 20)} == {"walk"}
+
+
+def test_a_session_awaiting_its_first_client_holds_the_refill() -> None:
+    """In a burst of creations the new sessions' first frames come before the pool's refill."""
+    for live in make_server(warm_pool=2):
+        for s in (1, 2, 4):
+            _pool_full(live, s, 2)
+        engine = live.app.state.tedi.engine
+        session = live.create()
+        time.sleep(0.5)  # the engine is idle, but a client is on its way
+        assert len(engine._pool[1]) == 1 and not engine._warming
+        with connect(live.stream_url(session, pace="fast")) as ws:
+            hello(ws)
+            frames(ws, 2)
+        _pool_full(live, 1, 2)  # its client came: the pool refills
