@@ -29,6 +29,7 @@ validated on its validation files.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -109,6 +110,24 @@ def real_speeds(
         "window_peak_median": statistics.median(peaks),
     }
     return medians, roots, reference
+
+
+ADVICE_KEYS = ("temperature", "hot_from", "smoothing", "guidance")
+
+
+def with_advice(model: TediModel, spec: str) -> TediModel:
+    """`model` with its metadata["sampling"] overridden by "key=value,..." (ADVICE_KEYS)."""
+    advice = dict(model.metadata.get("sampling", {}))
+    for item in spec.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or key.strip() not in ADVICE_KEYS:
+            raise ValueError(f"--advice wants KEY=VALUE items with KEY in {ADVICE_KEYS}: {item!r}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise ValueError(f"--advice {key.strip()}: {value!r} is not a number") from None
+        advice[key.strip()] = int(number) if key.strip() in ("hot_from", "smoothing") else number
+    return dataclasses.replace(model, metadata={**model.metadata, "sampling": advice})
 
 
 def run_streams(
@@ -601,6 +620,12 @@ def main() -> int:
         help="run nothing: merge these reports (parts run apart) and write --json, --figures "
         "and --markdown from them",
     )
+    parser.add_argument(
+        "--advice",
+        metavar="KEY=VALUE,...",
+        help="override the checkpoint's sampling advice for every stream here "
+        f"({', '.join(ADVICE_KEYS)}; e.g. temperature=1.4,guidance=4)",
+    )
     parser.add_argument("--json", help="write the report here")
     parser.add_argument("--figures", help="folder for labels-long.png and labels-switches.png")
     parser.add_argument(
@@ -620,6 +645,11 @@ def main() -> int:
         report["command"] = "\n    ".join(commands)
         return write(report, args)
     model = load_model(args.checkpoint)
+    if args.advice:
+        try:
+            model = with_advice(model, args.advice)
+        except ValueError as err:
+            parser.error(str(err))
     step = args.frames_per_step
     if not model.config.vocabulary:
         parser.error("the model was trained without labels")
