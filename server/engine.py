@@ -30,8 +30,10 @@ created at once waited 300-500 ms for their first frame. So when it has nothing 
 engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase, each
 from a fresh random seed, and a session created with no seed or primer takes one (`take_warm`,
 which puts its labels on at once): its first frame is one step away. The pool is refilled only
-while no new session awaits its first client (`AWAIT_CLIENT_S`): in a burst of creations a
-refill pass would run ahead of the new sessions' first steps (it cost a lone session 30 ms).
+while no new session is starting (`Session.starting`: its first client is on the way, or its
+lookahead is still filling; `STARTING_S` at most): in a burst of creations a refill pass would
+run ahead of the new sessions' first steps (it cost a lone session 30 ms), and right after
+them it would take the time their lookahead needs to fill (8 guided sessions: p99 gap 75 ms).
 A pooled stream is the stream a session created with its seed would have, up to float rounding
 (the pool warms streams in batches, and the CPU kernels may round a batch differently from a
 single stream), so the seed a session reports still reproduces its (unlabelled) motion.
@@ -245,7 +247,7 @@ class Engine:
         """Refill the warm pool while no session wants frames; True if it did some work."""
         if not self.warm_pool:
             return False
-        if any(x.awaiting_client(AWAIT_CLIENT_S) for x in list(self.sessions.values())):
+        if any(x.starting(STARTING_S) for x in list(self.sessions.values())):
             return False  # a burst of creations: their first frames come before the pool
         try:
             return self._refill_pool()
@@ -265,6 +267,13 @@ class Engine:
         with self.lock:
             low = max(1, self.lookahead // 2)
             live = list(self.sessions.values())
+            for x in live:  # watched, and its lookahead full: no longer starting
+                if (
+                    not x.primed
+                    and x.clients
+                    and x.next_seq + x.in_flight >= x.wanted(self.lookahead)
+                ):
+                    x.primed = True
             if not any(x.next_seq + x.in_flight < x.wanted(low) for x in live):
                 return False
             groups: dict[int, list[Session]] = defaultdict(list)
@@ -391,7 +400,7 @@ class Engine:
 
 
 MAX_FAILURES = 3  # a session whose step fails alone this many times in a row is closed
-AWAIT_CLIENT_S = 2.0  # a new session holds the pool's refill this long while no client is on
+STARTING_S = 2.0  # a new session holds the pool's refill this long at most (Session.starting)
 
 
 def _ids(out: StepOutput) -> Tensor:

@@ -99,7 +99,7 @@ class Session:
         self.failures = 0  # consecutive steps of this session that raised on their own
         self.in_flight = 0  # frames stepped and being decoded (engine.py), not yet appended
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
-        self.watched = False  # some client has connected (awaiting_client)
+        self.primed = False  # a client came and its lookahead was filled once (starting)
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------
@@ -146,7 +146,6 @@ class Session:
     def add_client(self, cursor: int, realtime: bool) -> int:
         cid = next(self.client_ids)
         self.clients[cid] = ClientCursor(cursor, realtime)
-        self.watched = True
         self.touch()
         return cid
 
@@ -162,10 +161,10 @@ class Session:
         """Where a client that does not resume starts: the first frame no client has had."""
         return max(self.sent_seq, self.oldest_seq())
 
-    def awaiting_client(self, within_s: float) -> bool:
-        """Created less than `within_s` ago and no client has connected yet: its first client
-        is on the way (the engine keeps the CPU free for it, engine.py "Warm pool")."""
-        return not self.watched and not self.closed and time.monotonic() - self.started < within_s
+    def starting(self, within_s: float) -> bool:
+        """Created less than `within_s` ago, and its first client is on the way or its lookahead
+        is still filling (the engine keeps the CPU for it, engine.py "Warm pool")."""
+        return not self.primed and not self.closed and time.monotonic() - self.started < within_s
 
     def idle_for(self) -> float:
         return 0.0 if self.clients else time.monotonic() - self.last_active
