@@ -1,0 +1,103 @@
+"""The pace of labelled streams over several seeds: a stream keeps the pace it started with.
+
+    python -m bench.pace --data ../shared/data/bandai-namco --seeds 120,121 --minutes 3 \
+        --json /tmp/pace.json
+
+`bench/labels.py --parts long` draws one stream per locomotion action, so one pace each. Here
+every action runs with every seed of `--seeds`, all streams in one batch at s =
+--frames-per-step, as the server sends them (the checkpoint's sampling advice, or `--advice`).
+Per stream: the mean root-relative joint speed of each minute against the real walking median
+(issue 10's bar: at least 0.5 in every minute) and the motion classifier's accuracy on the
+requested action; then the lowest minute of all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from bench.labels import LOCOMOTION, ids, real_speeds, run_streams, with_advice
+from tedi_core.checkpoint import load_model
+from tedi_core.evaluation.classifier import cached_classifier, label_accuracy
+from tedi_core.metrics import root_relative_speed
+from tedi_core.sampler import RollingSampler
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", help="a conditioned model.pt (default: the bundled one)")
+    parser.add_argument("--data", required=True, help="the data the model was trained on")
+    parser.add_argument("--seeds", default="120,121", help="comma-separated stream seeds")
+    parser.add_argument("--minutes", type=float, default=3.0, help="length of each stream")
+    parser.add_argument("--actions", default=",".join(LOCOMOTION))
+    parser.add_argument("--frames-per-step", type=int, default=2, help="s of every stream")
+    parser.add_argument("--advice", metavar="KEY=VALUE,...", help="as in bench/labels.py")
+    parser.add_argument("--json", help="write the report here")
+    args = parser.parse_args()
+    model = load_model(args.checkpoint)
+    if args.advice:
+        try:
+            model = with_advice(model, args.advice)
+        except ValueError as err:
+            parser.error(str(err))
+    vocabulary = model.config.vocabulary
+    if not vocabulary:
+        parser.error("the model was trained without labels")
+    actions = args.actions.split(",")
+    unknown = [a for a in actions if a not in vocabulary.actions]
+    if unknown:
+        parser.error(f"the model knows no action {unknown}; it knows {list(vocabulary.actions)}")
+    seeds = [int(x) for x in args.seeds.split(",")]
+    minute = round(60 * model.config.fps)
+    frames = round(args.minutes * minute)
+    if frames < minute:
+        parser.error("--minutes must be at least 1")
+    classifier = cached_classifier(args.data)
+    walk = real_speeds(args.data, model.config.fps, model.config.window)[0]["walk"]
+    sampler = RollingSampler(model, args.frames_per_step)
+    plan = [(a, seed) for a in actions for seed in seeds]
+    streams = [sampler.start(seed, labels=ids(model, a)) for a, seed in plan]
+    motions = run_streams(model, sampler, streams, frames, "streams")
+    rows = []
+    for (action, seed), motion in zip(plan, motions, strict=True):
+        speed = root_relative_speed(motion).double()
+        per_minute = [
+            round(float(speed[i : i + minute].mean()) / walk, 3)
+            for i in range(0, motion.num_frames - minute + 1, minute)
+        ]
+        accuracy = label_accuracy(classifier, motion, action).action
+        rows.append(
+            {
+                "action": action,
+                "seed": seed,
+                "speed_vs_walk": per_minute,
+                "action_accuracy": None if accuracy is None else round(accuracy, 3),
+            }
+        )
+        print(f"{action:16s} seed {seed}: {per_minute} accuracy {accuracy}", file=sys.stderr)
+    accuracies = [r["action_accuracy"] for r in rows if r["action_accuracy"] is not None]
+    report = {
+        "checkpoint": args.checkpoint or "bundled default",
+        "step": model.step,
+        "sampling": model.metadata.get("sampling", {}),
+        "frames_per_step": args.frames_per_step,
+        "minutes": args.minutes,
+        "real_walk_speed_median": round(walk, 4),
+        "streams": rows,
+        "min_speed_vs_walk": min(min(r["speed_vs_walk"]) for r in rows),
+        "minutes_under_half": sum(x < 0.5 for r in rows for x in r["speed_vs_walk"]),
+        "action_accuracy_mean": round(sum(accuracies) / len(accuracies), 3) if accuracies else None,
+        "command": "python -m bench.pace " + " ".join(sys.argv[1:]),
+    }
+    text = json.dumps(report, indent=2)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
