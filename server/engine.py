@@ -33,7 +33,8 @@ which puts its labels on at once): its first frame is one step away. The pool is
 while no new session is starting (`Session.starting`: its first client is on the way, or its
 lookahead is still filling; `STARTING_S` at most): in a burst of creations a refill pass would
 run ahead of the new sessions' first steps (it cost a lone session 30 ms), and right after
-them it would take the time their lookahead needs to fill (8 guided sessions: p99 gap 75 ms).
+them it would compete with their lookahead's filling (no difference measured there: the p99 gap
+of 8 guided sessions varied from 36 to 86 ms between runs of the same code).
 A pooled stream is the stream a session created with its seed would have, up to float rounding
 (the pool warms streams in batches, and the CPU kernels may round a batch differently from a
 single stream), so the seed a session reports still reproduces its (unlabelled) motion.
