@@ -130,6 +130,21 @@ def with_advice(model: TediModel, spec: str) -> TediModel:
     return dataclasses.replace(model, metadata={**model.metadata, "sampling": advice})
 
 
+def load_advised(
+    parser: argparse.ArgumentParser, checkpoint: str | None, advice: str | None
+) -> TediModel:
+    """The conditioned model to run (`--checkpoint`, `--advice`); a parser error otherwise."""
+    model = load_model(checkpoint)
+    if advice:
+        try:
+            model = with_advice(model, advice)
+        except ValueError as err:
+            parser.error(str(err))
+    if not model.config.vocabulary:
+        parser.error("the model was trained without labels")
+    return model
+
+
 def run_streams(
     model: TediModel, sampler: RollingSampler, streams: list[Stream], frames: int, desc: str
 ) -> list[Motion]:
@@ -644,15 +659,8 @@ def main() -> int:
                 report["guidance"] = dict(sorted(scales.items(), key=lambda kv: kv[0] == "cost"))
         report["command"] = "\n    ".join(commands)
         return write(report, args)
-    model = load_model(args.checkpoint)
-    if args.advice:
-        try:
-            model = with_advice(model, args.advice)
-        except ValueError as err:
-            parser.error(str(err))
+    model = load_advised(parser, args.checkpoint, args.advice)
     step = args.frames_per_step
-    if not model.config.vocabulary:
-        parser.error("the model was trained without labels")
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     fps = model.config.fps
     classifier = cached_classifier(args.data)

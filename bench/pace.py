@@ -18,8 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from bench.labels import LOCOMOTION, ids, real_speeds, run_streams, with_advice
-from tedi_core.checkpoint import load_model
+from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
 from tedi_core.evaluation.classifier import cached_classifier, label_accuracy
 from tedi_core.metrics import root_relative_speed
 from tedi_core.sampler import RollingSampler
@@ -36,15 +35,8 @@ def main() -> int:
     parser.add_argument("--advice", metavar="KEY=VALUE,...", help="as in bench/labels.py")
     parser.add_argument("--json", help="write the report here")
     args = parser.parse_args()
-    model = load_model(args.checkpoint)
-    if args.advice:
-        try:
-            model = with_advice(model, args.advice)
-        except ValueError as err:
-            parser.error(str(err))
+    model = load_advised(parser, args.checkpoint, args.advice)
     vocabulary = model.config.vocabulary
-    if not vocabulary:
-        parser.error("the model was trained without labels")
     actions = args.actions.split(",")
     unknown = [a for a in actions if a not in vocabulary.actions]
     if unknown:

@@ -154,13 +154,13 @@ async def _phase(
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
     # Every client's HTTP client is made before any clock starts: making one costs this
-    # process some 30 ms of CPU (an SSL context, even for http), and made inside the clients
+    # process about 25 ms of CPU (an SSL context, even for http), and made inside the clients
     # they would run one after another and count the others' against the server's first frame.
-    https = [httpx.AsyncClient(base_url=url, timeout=30) for _ in range(sessions)]
+    clients = [httpx.AsyncClient(base_url=url, timeout=30) for _ in range(sessions)]
     await asyncio.gather(
         *(
             _client(http, ws_url, pace, seconds, i if seeded else None, s, log, labels)
-            for i, (http, log) in enumerate(zip(https, logs, strict=True))
+            for i, (http, log) in enumerate(zip(clients, logs, strict=True))
         )
     )
     return logs
