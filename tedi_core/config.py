@@ -114,6 +114,9 @@ class TrainConfig:
     w_fk: float = 0.1  # weight of the forward-kinematics joint-position loss
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
+    relabel: float = (
+        0.0  # probability that a chained window has its second clip's labels throughout
+    )
     label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample
     init: str = ""  # warm start from this model.pt (same network; new label tables start at 0)
     label_lr_scale: float = 1.0  # label tables learn at this multiple of lr (no weight decay)
@@ -144,6 +147,8 @@ class TrainConfig:
             raise ValueError(f"label_lr_scale must be positive, got {self.label_lr_scale}")
         if not 0.0 <= self.chain <= 1.0:
             raise ValueError(f"chain must be in [0, 1], got {self.chain}")
+        if not 0.0 <= self.relabel <= 1.0:
+            raise ValueError(f"relabel must be in [0, 1], got {self.relabel}")
         if self.still_speed < 0 or self.trim_keep < 0:
             raise ValueError("still_speed and trim_keep must be at least 0")
         if not 0 < self.still_weight <= 1:

@@ -7,7 +7,9 @@ q_sample; the network predicts x0; minimise the weighted losses.
 
 A conditioned model (config `conditioned = true`) also gets each frame's action and style ids
 (labels.py): a window's clip labels, or for a chained window A's labels on A's frames and B's on
-B's, so the network learns transitions between labelled actions. Label dropout sets, each with
+B's, so the network learns transitions between labelled actions; with probability `relabel` a
+chained window carries B's labels on all its frames, so it also learns to leave a buffer that
+disagrees with its labels (a stream that drifted into another gait). Label dropout sets, each with
 probability `label_dropout`, both labels, the action alone or the style alone of a sample to
 "no label", which trains the unconditioned path that classifier-free guidance needs. A mirrored
 sample's labels are mirrored too ("wave-left-hand" <-> "wave-right-hand").
@@ -395,19 +397,30 @@ class Trainer:
 
     def _chain(self, windows: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
         """(B, K, C) and (B, 2, K): each window replaced by a chained one with probability
-        `chain`, its labels by its two clips' labels, each on its own frames."""
+        `chain`, its labels by its two clips' labels, each on its own frames (B's on all of them
+        with probability `relabel`)."""
         if self.chainer is None:
             return windows, labels
         picks = (torch.rand(windows.shape[0], generator=self.generator) < self.cfg.chain).tolist()
         if not any(picks):
             return windows, labels
+        relabel = [False] * windows.shape[0]  # no draw when off: older runs replay unchanged
+        if self.cfg.relabel > 0:
+            relabel = (
+                torch.rand(len(relabel), generator=self.generator) < self.cfg.relabel
+            ).tolist()
         out, out_labels = windows.clone(), labels.clone()
         for i, pick in enumerate(picks):
             if pick:
                 window, first, second, a = self.chainer.draw(self.generator)
                 out[i] = window.to(out)
-                out_labels[i, :, :a] = self.clip_labels[first][:, None]
-                out_labels[i, :, a:] = self.clip_labels[second][:, None]
+                out_labels[i] = chained_labels(
+                    self.clip_labels[first],
+                    self.clip_labels[second],
+                    a,
+                    window.shape[0],
+                    relabel[i],
+                )
         return out, out_labels
 
     # -- validation -------------------------------------------------------------------------
@@ -504,6 +517,18 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.step = int(state["step"])
         log.info("resumed from %s at step %d", self.files.last, self.step)
+
+
+def chained_labels(first: Tensor, second: Tensor, a: int, k: int, relabelled: bool) -> Tensor:
+    """(2, K) labels of a chained window whose first `a` frames come from a clip labelled `first`
+    (2,) and the rest from one labelled `second`: each clip's labels on its own frames, or
+    `second` on every frame when `relabelled`. A relabelled window is what a stream looks like
+    when it has drifted from its labels (the clean frames show A, every label asks for B): the
+    network learns that the frames to come follow the labels, not the buffer."""
+    out = second[:, None].expand(-1, k).clone()
+    if not relabelled:
+        out[:, :a] = first[:, None]
+    return out
 
 
 class _Labelled(Dataset[tuple[Tensor, Tensor]]):

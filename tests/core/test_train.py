@@ -15,7 +15,7 @@ from tedi_core.dataset import load_corpus
 from tedi_core.distributed import DistInfo
 from tedi_core.labels import Vocabulary
 from tedi_core.schedule import staircase
-from tedi_core.train import Trainer, lr_factor, sample_training_levels
+from tedi_core.train import Trainer, chained_labels, lr_factor, sample_training_levels
 from tests.synthetic import write_corpus
 
 TINY = """
@@ -71,6 +71,17 @@ def test_levels_are_drawn_per_sample_from_random_and_staircase_schedules() -> No
     assert not any(tuple(r.tolist()) in stairs for r in all_random)
     shared = sample_training_levels(64, cfg, p_random=1.0, shared=True, generator=gen)
     assert torch.all(shared == shared[:, :1])
+
+
+def test_a_chained_window_labels_each_clip_or_when_relabelled_only_the_second() -> None:
+    walk, back = torch.tensor([3, 7]), torch.tensor([5, 1])  # (action, style) of clips A and B
+    own = chained_labels(walk, back, a=10, k=32, relabelled=False)
+    assert own.shape == (2, 32)
+    assert (own[:, :10] == walk[:, None]).all() and (own[:, 10:] == back[:, None]).all()
+    drifted = chained_labels(walk, back, a=10, k=32, relabelled=True)
+    assert (drifted == back[:, None]).all()
+    with pytest.raises(ValueError, match="relabel"):
+        TrainConfig(relabel=1.5)
 
 
 def test_learning_rate_warms_up_then_decays() -> None:
