@@ -20,7 +20,8 @@ validated on its validation files.
   to 2 s after it, against the real data's 95th percentile of jerk.
 - styles: action "walk" in each style of the second Bandai Namco set (active, elderly,
   exhausted, feminine, masculine, normal, youthful: the styles every action was captured in),
-  `--guidance-minutes` each: the classifier's accuracy on the requested style and action.
+  `--guidance-minutes` each: the classifier's accuracy on the requested style and action, and
+  the stream's joint speed against the real walks of that style (a style sets the pace).
 - guidance: the same actions at classifier-free guidance scales `--scales`, `--guidance-minutes`
   each: accuracy and joint speed; and the sampler's time per step for 8 streams without labels,
   with labels at w = 1 and at w = 2 (two network rows each), measured interleaved in one run.
@@ -36,7 +37,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -54,7 +55,7 @@ from tedi_core.evaluation.markdown import replace_kept_section
 from tedi_core.features import decode_motion
 from tedi_core.footlock import FootLockConfig
 from tedi_core.generate import decode_generated
-from tedi_core.labels import ACTION_KEY
+from tedi_core.labels import ACTION_KEY, STYLE_KEY
 from tedi_core.metrics import jerk, root_relative_speed
 from tedi_core.motion import Motion
 from tedi_core.render import filmstrip
@@ -82,23 +83,34 @@ def root_speed(motion: Motion) -> Tensor:
     return (xz[1:] - xz[:-1]).norm(dim=1) * motion.fps / motion.skeleton.size()
 
 
-def real_speeds(
-    data: str, fps: float, span: int
-) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+class RealReference(NamedTuple):
+    """What generated streams are compared with, from the real clips (see real_speeds)."""
+
+    medians: dict[str, float]  # per action: median of the clips' mean root-relative joint speed
+    roots: dict[str, float]  # per action: median of the clips' mean root (ground) speed
+    jerk: dict[str, float]  # "p95" and "window_peak_median", sizes/s^3
+    walk_styles: dict[str, float]  # per style: the joint-speed median of its walk clips
+
+
+def real_speeds(data: str, fps: float, span: int) -> RealReference:
     """Per action, the median over real clips of their mean root-relative joint speed, and of
-    their mean root (ground) speed; and of real jerk (sizes/s^3): the 95th percentile, and the
-    median over windows of `span` frames of their peak (what a transition's peak jerk compares
-    with)."""
+    their mean root (ground) speed; per style, that joint-speed median of its walks; and of real
+    jerk (sizes/s^3): the 95th percentile, and the median over windows of `span` frames of their
+    peak (what a transition's peak jerk compares with)."""
     corpus = load_corpus(data, fps=fps, progress=False)
     per_action: dict[str, list[float]] = {}
     per_action_root: dict[str, list[float]] = {}
+    walk_styles: dict[str, list[float]] = {}
     jerks, peaks = [], []
     for clip, feats in zip(corpus.clips, corpus.features, strict=True):
         if feats.shape[0] < 60:
             continue
         motion = decode_motion(feats.double(), corpus.skeleton, fps)
         action = clip.labels.get(ACTION_KEY, "")
-        per_action.setdefault(action, []).append(float(root_relative_speed(motion).mean()))
+        speed = float(root_relative_speed(motion).mean())
+        per_action.setdefault(action, []).append(speed)
+        if action == "walk":
+            walk_styles.setdefault(clip.labels.get(STYLE_KEY, ""), []).append(speed)
         per_action_root.setdefault(action, []).append(float(root_speed(motion).mean()))
         j = jerk(motion).double()
         jerks.append(j)
@@ -109,7 +121,8 @@ def real_speeds(
         "p95": float(torch.quantile(torch.cat(jerks), 0.95)),
         "window_peak_median": statistics.median(peaks),
     }
-    return medians, roots, reference
+    styles = {st: statistics.median(v) for st, v in walk_styles.items()}
+    return RealReference(medians, roots, reference, styles)
 
 
 ADVICE_KEYS = ("temperature", "hot_from", "smoothing", "guidance")
@@ -317,6 +330,7 @@ def style_runs(
     classifier: MotionClassifier,
     styles: Sequence[str],
     minutes: float,
+    real: RealReference,
     seed: int,
 ) -> dict[str, object]:
     frames = round(minutes * 60 * model.config.fps)
@@ -328,7 +342,17 @@ def style_runs(
     out: dict[str, object] = {}
     for style, motion in zip(styles, motions, strict=True):
         acc = label_accuracy(classifier, motion, "walk", style)
-        out[style] = {"action": _round(acc.action), "style": _round(acc.style)}
+        speed = float(root_relative_speed(motion).mean())
+        out[style] = {
+            "action": _round(acc.action),
+            "style": _round(acc.style),
+            "speed_vs_walk": round(speed / real.medians["walk"], 3),
+            "real_speed_vs_walk": _round(
+                real.walk_styles[style] / real.medians["walk"]
+                if style in real.walk_styles
+                else None
+            ),
+        }
     out["mean"] = {
         kind: round(statistics.fmean(float(v[kind] or 0) for v in out.values()), 3)  # type: ignore[index]
         for kind in ("action", "style")
@@ -505,18 +529,18 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             "|---|---|---|---|---|---|---|",
         ]
         for action, run in report["long"].items():
-            speeds = " ".join(f"{r['speed_vs_walk']:.2f}" for r in run["minutes"])
+            speeds = " ".join(f"{r['speed_vs_walk']:.3f}" for r in run["minutes"])
             frozen = max(r["frozen_share"] for r in run["minutes"])
             real = per_action.get(action, {}).get("accuracy")
             ground = statistics.fmean(r["root_speed_vs_own"] for r in run["minutes"])
             lines.append(
-                f"| {action} | {speeds} | {run['min_speed_vs_walk']:.2f} | {frozen:.2f} | "
+                f"| {action} | {speeds} | {run['min_speed_vs_walk']:.3f} | {frozen:.2f} | "
                 f"{ground:.2f} | {run['action_accuracy']:.2f} | "
                 f"{'-' if real is None else f'{real:.2f}'} |"
             )
         runs = report["long"]
         above = [a for a, r in runs.items() if r["min_speed_vs_walk"] >= 0.5]
-        below = [f"{a} ({r['min_speed_vs_walk']:.2f})" for a, r in runs.items() if a not in above]
+        below = [f"{a} ({r['min_speed_vs_walk']:.3f})" for a, r in runs.items() if a not in above]
         ground = [
             statistics.fmean(m["root_speed_vs_own"] for m in r["minutes"]) for r in runs.values()
         ]
@@ -566,8 +590,12 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
         lines += [
             "### Styles (action walk)",
             "",
-            "| style | style accuracy | real | action accuracy (walk) |",
-            "|---|---|---|---|",
+            "Joint speed: the stream's mean root-relative joint speed against the real walking "
+            "median; real walks: the median of that style's real walks. An unstyled stream may "
+            "take any style's pace; a style sets it.",
+            "",
+            "| style | style accuracy | real | action accuracy (walk) | joint speed | real walks |",
+            "|---|---|---|---|---|---|",
         ]
         for style, acc in report["styles"].items():
             if style == "mean":
@@ -575,10 +603,12 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
             real = per_style.get(style, {}).get("accuracy")
             lines.append(
                 f"| {style} | {_num(acc['style'], '.2f')} | "
-                f"{'-' if real is None else f'{real:.2f}'} | {_num(acc['action'], '.2f')} |"
+                f"{'-' if real is None else f'{real:.2f}'} | {_num(acc['action'], '.2f')} | "
+                f"{_num(acc.get('speed_vs_walk'), '.2f')} | "
+                f"{_num(acc.get('real_speed_vs_walk'), '.2f')} |"
             )
         mean = report["styles"]["mean"]
-        lines += [f"| mean | {mean['style']:.2f} | | {mean['action']:.2f} |", ""]
+        lines += [f"| mean | {mean['style']:.2f} | | {mean['action']:.2f} | | |", ""]
     if "guidance" in report:
         g = report["guidance"]
         cost = g["cost"]
@@ -665,7 +695,8 @@ def main() -> int:
     fps = model.config.fps
     classifier = cached_classifier(args.data)
     span = model.config.window - 1 + RollingSampler(model, step).smoothing + AFTER_SWITCH
-    medians, roots, real_jerk = real_speeds(args.data, fps, span)
+    real = real_speeds(args.data, fps, span)
+    medians, roots, real_jerk = real.medians, real.roots, real.jerk
     parts = set(args.parts.split(","))
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
@@ -699,7 +730,7 @@ def main() -> int:
     if "styles" in parts:
         styles = [x for x in STYLES if x in model.config.vocabulary.styles]
         report["styles"] = style_runs(
-            model, step, classifier, styles, args.guidance_minutes, args.seed
+            model, step, classifier, styles, args.guidance_minutes, real, args.seed
         )
     if "guidance" in parts:
         scales = [float(x) for x in args.scales.split(",")]
