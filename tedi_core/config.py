@@ -113,6 +113,7 @@ class TrainConfig:
     w_recon: float = 0.8  # weight of the x0 reconstruction loss
     w_fk: float = 0.1  # weight of the forward-kinematics joint-position loss
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
+    w_vel: float = 0.0  # weight of the joint-velocity loss (frame-to-frame change, losses.py)
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
     relabel: float = (
         0.0  # probability that a chained window has its second clip's labels throughout

@@ -1,6 +1,10 @@
-"""The training losses of TEDi (Sec. 3.2): x0 reconstruction, joint positions, planted feet.
+"""The training losses of TEDi (Sec. 3.2): x0 reconstruction, joint positions, planted feet;
+and ours, joint velocity.
 
-All three compare the network's x0 prediction with the clean window. Positions are measured
+All compare the network's x0 prediction with the clean window. The velocity term compares the
+frame-to-frame change of the root-centred joint positions: an error that is independent from
+frame to frame (jitter) costs twice its size there, a smooth offset nothing, so it asks the
+network for estimates that move like the data rather than only sit near it. Positions are measured
 in skeleton sizes (Skeleton.size(), about a leg), so the weights do not depend on the units of
 the data.
 """
@@ -26,14 +30,20 @@ class LossTerms:
     recon: Tensor  # () x0 reconstruction on normalised features
     fk: Tensor  # () root-centred joint positions, in skeleton sizes
     foot: Tensor  # () foot speed where the true contact label says planted, sizes per second
+    vel: Tensor  # () frame-to-frame change of root-centred joint positions, sizes per frame
 
     def detach(self) -> LossTerms:
         return LossTerms(
-            self.total.detach(), self.recon.detach(), self.fk.detach(), self.foot.detach()
+            self.total.detach(),
+            self.recon.detach(),
+            self.fk.detach(),
+            self.foot.detach(),
+            self.vel.detach(),
         )
 
     def as_floats(self) -> dict[str, float]:
-        return {k: float(getattr(self, k).detach()) for k in ("total", "recon", "fk", "foot")}
+        keys = ("total", "recon", "fk", "foot", "vel")
+        return {k: float(getattr(self, k).detach()) for k in keys}
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,6 +55,7 @@ class TediLoss:
     w_recon: float = 0.8
     w_fk: float = 0.1
     w_foot: float = 0.1
+    w_vel: float = 0.0
 
     def __call__(self, pred: Tensor, target: Tensor) -> LossTerms:
         """pred, target: (B, C, K) normalised x0."""
@@ -54,15 +65,17 @@ class TediLoss:
         size = self.skeleton.size()
         p = joint_positions(pred_f, self.skeleton, root_centred=True) / size  # (B, K, J, 3)
         fk = torch.zeros((), device=pred.device)
-        if self.w_fk:
+        vel = torch.zeros((), device=pred.device)
+        if self.w_fk or self.w_vel:
             with torch.no_grad():
                 q = joint_positions(true_f, self.skeleton, root_centred=True) / size
             fk = self._distance(p, q).mean()
+            vel = self._distance(p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]).mean()
         foot = torch.zeros((), device=pred.device)
         if self.w_foot:
             foot = self._foot(p, pred_f, true_f, size)
-        total = self.w_recon * recon + self.w_fk * fk + self.w_foot * foot
-        return LossTerms(total, recon, fk, foot)
+        total = self.w_recon * recon + self.w_fk * fk + self.w_foot * foot + self.w_vel * vel
+        return LossTerms(total, recon, fk, foot, vel)
 
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         return (a - b).abs() if self.kind == "l1" else (a - b).square()

@@ -78,6 +78,8 @@ CSV_FIELDS = (
     "val_fk",
     "val_foot",
     "it_per_s",
+    "vel",  # after it_per_s: older run folders keep their columns when resumed
+    "val_vel",
 )
 
 
@@ -203,6 +205,7 @@ class Trainer:
             train_cfg.w_recon,
             train_cfg.w_fk,
             train_cfg.w_foot,
+            train_cfg.w_vel,
         )
         torch.manual_seed(train_cfg.seed)
         self.network = Unet1D(model_cfg.unet).to(device)

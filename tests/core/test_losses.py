@@ -45,3 +45,28 @@ def test_losses_are_weighted_into_the_total_and_differentiable() -> None:
     torch.testing.assert_close(terms.total, expected)
     terms.total.backward()
     assert pred.grad is not None and torch.isfinite(pred.grad).all()
+
+
+def test_velocity_loss_charges_jitter_and_not_a_steady_offset() -> None:
+    loss, x0 = batch()
+    layout = FeatureLayout(7)
+    raw = loss.normalizer.denormalize(x0.transpose(1, 2))
+    knee = layout.rotations.start + 6 * 2  # one joint's 6D rotation channels
+    steady, jitter = raw.clone(), raw.clone()
+    steady[..., knee : knee + 6] += 0.05  # the same pose error on every frame
+    sign = torch.tensor([1.0, -1.0]).repeat(16)[None, :, None]  # +, -, +, ... over the frames
+    jitter[..., knee : knee + 6] += 0.05 * sign
+    terms = [loss(loss.normalizer.normalize(f).transpose(1, 2), x0) for f in (steady, jitter)]
+    assert float(terms[0].fk) > 1e-4 and float(terms[1].fk) > 1e-4  # both are off the pose
+    # a steady pose error moves only as much as the pose it sits on; jitter moves every frame
+    assert float(terms[1].vel) > 20 * float(terms[0].vel)
+
+
+def test_the_velocity_weight_enters_the_total() -> None:
+    loss, x0 = batch()
+    weighted = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_vel=2.0)
+    pred = x0 + 0.1 * torch.randn_like(x0)
+    terms = weighted(pred, x0)
+    expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot + 2.0 * terms.vel
+    torch.testing.assert_close(terms.total, expected)
+    assert float(terms.vel) > 0
