@@ -1,0 +1,109 @@
+"""What output smoothing costs the motion and what it removes.
+
+    python -m bench.smoothing --data ../shared/data/bandai-namco --widths 0,1,2,3 \
+        --json /tmp/smoothing.json
+
+For each smoothing width w (RollingSampler's Gaussian, sigma w/2, over w frames each side):
+- real: every real clip of a locomotion action, filtered with the sampler's own weights, as a
+  ratio of its root-relative joint speed to the unfiltered clip's (median and lowest). What
+  the filter takes from real motion, which has no jitter to lose.
+- generated: one labelled stream per locomotion action (`--seconds` each, s = --frames-per-step,
+  the checkpoint's other sampling advice), sampled with smoothing w: mean jerk and mean
+  root-relative joint speed (ratio to the real walking median). Every width draws the same
+  streams (same seeds), so the differences are the filter's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
+from tedi_core.dataset import load_corpus
+from tedi_core.features import decode_motion
+from tedi_core.labels import ACTION_KEY
+from tedi_core.metrics import jerk, root_relative_speed
+from tedi_core.sampler import RollingSampler
+
+
+def filtered(features: Tensor, kernel: Tensor) -> Tensor:
+    """(N, C) features, each frame the kernel-weighted mean of its neighbours (ends repeated)."""
+    w = (kernel.numel() - 1) // 2
+    x = features.T[:, None, :]  # (C, 1, N)
+    padded = torch.nn.functional.pad(x, (w, w), mode="replicate")
+    weights = (kernel / kernel.sum()).to(features)
+    return torch.nn.functional.conv1d(padded, weights.flip(0)[None, None])[:, 0].T
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", help="a conditioned model.pt (default: the bundled one)")
+    parser.add_argument("--data", required=True, help="the data the model was trained on")
+    parser.add_argument("--widths", default="0,1,2,3", help="comma-separated smoothing widths")
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of each stream")
+    parser.add_argument("--frames-per-step", type=int, default=2, help="s of every stream")
+    parser.add_argument("--seed", type=int, default=0, help="stream i has seed SEED + i")
+    parser.add_argument("--json", help="write the report here")
+    args = parser.parse_args()
+    model = load_advised(parser, args.checkpoint, None)
+    widths = [int(x) for x in args.widths.split(",")]
+    actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
+    fps = model.config.fps
+    corpus = load_corpus(args.data, fps=fps, progress=False)
+    real = [
+        f.double()
+        for clip, f in zip(corpus.clips, corpus.features, strict=True)
+        if clip.labels.get(ACTION_KEY, "") in actions and f.shape[0] >= 60
+    ]
+    walk = real_speeds(args.data, fps, model.config.window).medians["walk"]
+    frames = round(args.seconds * fps)
+    report: dict[str, object] = {
+        "checkpoint": args.checkpoint or "bundled default",
+        "step": model.step,
+        "sampling": model.metadata.get("sampling", {}),
+        "real_clips": len(real),
+        "real_walk_speed_median": round(walk, 4),
+        "widths": {},
+    }
+    for w in widths:
+        sampler = RollingSampler(model, args.frames_per_step, smoothing=w)
+        ratios = []
+        for feats in real:
+            base = float(root_relative_speed(decode_motion(feats, corpus.skeleton, fps)).mean())
+            motion = decode_motion(filtered(feats, sampler.kernel.cpu()), corpus.skeleton, fps)
+            ratios.append(float(root_relative_speed(motion).mean()) / base)
+        streams = [
+            sampler.start(args.seed + i, labels=ids(model, a)) for i, a in enumerate(actions)
+        ]
+        motions = run_streams(model, sampler, streams, frames, f"smoothing {w}")
+        generated = {
+            a: {
+                "jerk_mean": round(float(jerk(m).mean()), 1),
+                "speed_vs_walk": round(float(root_relative_speed(m).mean()) / walk, 3),
+            }
+            for a, m in zip(actions, motions, strict=True)
+        }
+        row = {
+            "real_speed_ratio_median": round(statistics.median(ratios), 4),
+            "real_speed_ratio_min": round(min(ratios), 4),
+            "generated": generated,
+        }
+        report["widths"][str(w)] = row  # type: ignore[index]
+        print(f"w = {w}: {json.dumps(row)}", file=sys.stderr)
+    report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
+    text = json.dumps(report, indent=2)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
