@@ -12,7 +12,6 @@ reported are the mean and max distance between the requested and generated root 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -22,6 +21,7 @@ import torch
 from tedi_core.bvh import read_bvh
 from tedi_core.checkpoint import TediModel, load_model
 from tedi_core.dataset import load_corpus
+from tedi_core.evaluation.output import write_json
 from tedi_core.features import decode_motion
 from tedi_core.generate import generate_motion
 from tedi_core.guidance import Guide, Trajectory
@@ -113,10 +113,7 @@ def main() -> int:
         "guides": {g: guide_run(model, primer, files[g], args.seed) for g in GUIDES if g in files},
         "trajectory": trajectory_run(model, primer, args.seed),
     }
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    write_json(report, args.json)
     return 0 if all(math.isfinite(v["joint_error_mean"]) for v in report["guides"].values()) else 1
 
 

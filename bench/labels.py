@@ -52,6 +52,7 @@ from tedi_core.evaluation.classifier import (
     label_accuracy,
 )
 from tedi_core.evaluation.markdown import replace_kept_section
+from tedi_core.evaluation.output import write_json
 from tedi_core.features import decode_motion
 from tedi_core.footlock import FootLockConfig
 from tedi_core.generate import decode_generated
@@ -743,16 +744,12 @@ def main() -> int:
 
 
 def write(report: dict[str, Any], args: argparse.Namespace) -> int:
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+    write_json(report, args.json)
     if args.figures and "long" in report and "switches" in report:
         Path(args.figures).mkdir(parents=True, exist_ok=True)
         plot(report, Path(args.figures))
     if args.markdown:
         replace_kept_section(Path(args.markdown), markdown(report, report["command"]))
-    print(text)
     return 0
 
 

@@ -14,12 +14,11 @@ requested action; then the lowest minute of all.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
 from tedi_core.evaluation.classifier import cached_classifier, label_accuracy
+from tedi_core.evaluation.output import write_json
 from tedi_core.metrics import root_relative_speed
 from tedi_core.sampler import RollingSampler
 
@@ -47,7 +46,7 @@ def main() -> int:
     if frames < minute:
         parser.error("--minutes must be at least 1")
     classifier = cached_classifier(args.data)
-    walk = real_speeds(args.data, model.config.fps, model.config.window)[0]["walk"]
+    walk = real_speeds(args.data, model.config.fps, model.config.window).medians["walk"]
     sampler = RollingSampler(model, args.frames_per_step)
     plan = [(a, seed) for a in actions for seed in seeds]
     streams = [sampler.start(seed, labels=ids(model, a)) for a, seed in plan]
@@ -83,11 +82,7 @@ def main() -> int:
         "action_accuracy_mean": round(sum(accuracies) / len(accuracies), 3) if accuracies else None,
         "command": "python -m bench.pace " + " ".join(sys.argv[1:]),
     }
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    write_json(report, args.json)
     return 0
 
 

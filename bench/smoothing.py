@@ -19,17 +19,18 @@ import argparse
 import json
 import statistics
 import sys
-from pathlib import Path
 
 import torch
 from torch import Tensor
 
-from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
+from bench.labels import LOCOMOTION, ids, load_advised, run_streams
 from tedi_core.dataset import load_corpus
+from tedi_core.evaluation.output import write_json
 from tedi_core.features import decode_motion
 from tedi_core.labels import ACTION_KEY
 from tedi_core.metrics import jerk, root_relative_speed
 from tedi_core.sampler import RollingSampler
+from tedi_core.skeleton import Skeleton
 
 
 def filtered(features: Tensor, kernel: Tensor) -> Tensor:
@@ -39,6 +40,11 @@ def filtered(features: Tensor, kernel: Tensor) -> Tensor:
     padded = torch.nn.functional.pad(x, (w, w), mode="replicate")
     weights = (kernel / kernel.sum()).to(features)
     return torch.nn.functional.conv1d(padded, weights.flip(0)[None, None])[:, 0].T
+
+
+def clip_speed(features: Tensor, skeleton: Skeleton, fps: float) -> float:
+    """Mean root-relative joint speed (sizes/s) of a real clip's (N, C) features."""
+    return float(root_relative_speed(decode_motion(features, skeleton, fps)).mean())
 
 
 def main() -> int:
@@ -56,12 +62,12 @@ def main() -> int:
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     fps = model.config.fps
     corpus = load_corpus(args.data, fps=fps, progress=False)
-    real = [
-        f.double()
+    real = [  # (action, features, unfiltered joint speed) of every real locomotion clip
+        (action, f.double(), clip_speed(f.double(), corpus.skeleton, fps))
         for clip, f in zip(corpus.clips, corpus.features, strict=True)
-        if clip.labels.get(ACTION_KEY, "") in actions and f.shape[0] >= 60
+        if (action := clip.labels.get(ACTION_KEY, "")) in actions and f.shape[0] >= 60
     ]
-    walk = real_speeds(args.data, fps, model.config.window).medians["walk"]
+    walk = statistics.median(speed for action, _, speed in real if action == "walk")
     frames = round(args.seconds * fps)
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
@@ -73,11 +79,11 @@ def main() -> int:
     }
     for w in widths:
         sampler = RollingSampler(model, args.frames_per_step, smoothing=w)
-        ratios = []
-        for feats in real:
-            base = float(root_relative_speed(decode_motion(feats, corpus.skeleton, fps)).mean())
-            motion = decode_motion(filtered(feats, sampler.kernel.cpu()), corpus.skeleton, fps)
-            ratios.append(float(root_relative_speed(motion).mean()) / base)
+        kernel = sampler.kernel.cpu()
+        ratios = [
+            clip_speed(filtered(feats, kernel), corpus.skeleton, fps) / base
+            for _, feats, base in real
+        ]
         streams = [
             sampler.start(args.seed + i, labels=ids(model, a)) for i, a in enumerate(actions)
         ]
@@ -97,11 +103,7 @@ def main() -> int:
         report["widths"][str(w)] = row  # type: ignore[index]
         print(f"w = {w}: {json.dumps(row)}", file=sys.stderr)
     report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    write_json(report, args.json)
     return 0
 
 

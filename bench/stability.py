@@ -27,6 +27,7 @@ from tqdm import tqdm
 from tedi_core.bvh import read_bvh
 from tedi_core.checkpoint import load_model
 from tedi_core.dataset import load_corpus
+from tedi_core.evaluation.output import write_json
 from tedi_core.features import decode_motion
 from tedi_core.footlock import FootLockConfig
 from tedi_core.generate import decode_generated, generate_features
@@ -162,11 +163,7 @@ def main() -> int:
         "foot_lock": args.foot_lock,
         "runs": runs,
     }
-    text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    print(text)
+    write_json(report, args.json)
     return 0
 
 

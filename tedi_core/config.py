@@ -115,9 +115,7 @@ class TrainConfig:
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     w_vel: float = 0.0  # weight of the joint-velocity loss (frame-to-frame change, losses.py)
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
-    relabel: float = (
-        0.0  # probability that a chained window has its second clip's labels throughout
-    )
+    relabel: float = 0.0  # P(a chained window has its second clip's labels on every frame)
     label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample
     init: str = ""  # warm start from this model.pt (same network; new label tables start at 0)
     label_lr_scale: float = 1.0  # label tables learn at this multiple of lr (no weight decay)

@@ -21,6 +21,7 @@ from tedi_core.evaluation.features import (
     window_starts,
 )
 from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
+from tedi_core.evaluation.output import write_json
 from tedi_core.motion import Motion
 from tedi_core.rotations import euler_to_matrix
 from tedi_core.skeleton import Skeleton
@@ -245,3 +246,15 @@ def test_a_kept_section_is_replaced_in_place_before_the_definitions(tmp_path: Pa
     assert lines.count(KEPT_START) == 1 and "first" not in lines
     assert kept_section(page) == [KEPT_START, "## Labels", "second", KEPT_END]
     assert lines.index(KEPT_END) < lines.index("## Metric definitions")
+
+
+def test_a_report_is_printed_and_written_where_asked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    report = {"min_speed_vs_walk": 0.495, "streams": [{"action": "walk-left"}]}
+    path = tmp_path / "deep" / "folder" / "report.json"
+    write_json(report, path)
+    assert json.loads(path.read_text()) == report
+    assert json.loads(capsys.readouterr().out) == report
+    write_json(report, None)  # printed only
+    assert json.loads(capsys.readouterr().out) == report
