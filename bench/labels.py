@@ -126,7 +126,7 @@ def real_speeds(data: str, fps: float, span: int) -> RealReference:
     return RealReference(medians, roots, reference, styles)
 
 
-ADVICE_KEYS = ("temperature", "hot_from", "smoothing", "guidance")
+ADVICE_KEYS = ("temperature", "hot_from", "smoothing", "smoothing_cutoff", "guidance")
 
 
 def with_advice(model: TediModel, spec: str) -> TediModel:

@@ -1,15 +1,16 @@
 """What output smoothing costs the motion and what it removes.
 
-    python -m bench.smoothing --data ../shared/data/bandai-namco --widths 0,1,2,3 \
+    python -m bench.smoothing --data ../shared/data/bandai-namco --kernels 0,1,2,3,6@5 \
         --json /tmp/smoothing.json
 
-For each smoothing width w (RollingSampler's Gaussian, sigma w/2, over w frames each side):
+For each smoothing kernel, "W" (RollingSampler's Gaussian, sigma W/2, over W frames each side)
+or "W@HZ" (its Hann-windowed sinc of cutoff HZ over W frames each side; sampler.smoothing_kernel):
 - real: every real clip of a locomotion action, filtered with the sampler's own weights, as a
   ratio of its root-relative joint speed to the unfiltered clip's (median and lowest). What
   the filter takes from real motion, which has no jitter to lose.
 - generated: one labelled stream per locomotion action (`--seconds` each, s = --frames-per-step,
-  the checkpoint's other sampling advice), sampled with smoothing w: mean jerk and mean
-  root-relative joint speed (ratio to the real walking median). Every width draws the same
+  the checkpoint's other sampling advice), sampled with that kernel: mean jerk and mean
+  root-relative joint speed (ratio to the real walking median). Every kernel draws the same
   streams (same seeds), so the differences are the filter's.
 """
 
@@ -42,6 +43,15 @@ def filtered(features: Tensor, kernel: Tensor) -> Tensor:
     return torch.nn.functional.conv1d(padded, weights.flip(0)[None, None])[:, 0].T
 
 
+def kernel_spec(item: str) -> tuple[str, int, float | None]:
+    """("W" or "W@HZ", half-width, cutoff or None for the Gaussian) of one --kernels item."""
+    width, sep, hz = item.strip().partition("@")
+    try:
+        return item.strip(), int(width), float(hz) if sep else None
+    except ValueError:
+        raise ValueError(f"{item!r} is neither W nor W@HZ") from None
+
+
 def clip_speed(features: Tensor, skeleton: Skeleton, fps: float) -> float:
     """Mean root-relative joint speed (sizes/s) of a real clip's (N, C) features."""
     return float(root_relative_speed(decode_motion(features, skeleton, fps)).mean())
@@ -51,14 +61,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", help="a conditioned model.pt (default: the bundled one)")
     parser.add_argument("--data", required=True, help="the data the model was trained on")
-    parser.add_argument("--widths", default="0,1,2,3", help="comma-separated smoothing widths")
+    parser.add_argument(
+        "--kernels",
+        default="0,1,2,3,6@5",
+        help="comma-separated kernels: W, a Gaussian over W frames each side (0: off), or W@HZ, "
+        "a windowed sinc of cutoff HZ over W frames each side",
+    )
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each stream")
     parser.add_argument("--frames-per-step", type=int, default=2, help="s of every stream")
     parser.add_argument("--seed", type=int, default=0, help="stream i has seed SEED + i")
     parser.add_argument("--json", help="write the report here")
     args = parser.parse_args()
     model = load_advised(parser, args.checkpoint, None)
-    widths = [int(x) for x in args.widths.split(",")]
+    try:
+        kernels = [kernel_spec(item) for item in args.kernels.split(",")]
+    except ValueError as err:
+        parser.error(f"--kernels: {err}")
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     fps = model.config.fps
     corpus = load_corpus(args.data, fps=fps, progress=False)
@@ -75,10 +93,10 @@ def main() -> int:
         "sampling": model.metadata.get("sampling", {}),
         "real_clips": len(real),
         "real_walk_speed_median": round(walk, 4),
-        "widths": {},
+        "kernels": {},
     }
-    for w in widths:
-        sampler = RollingSampler(model, args.frames_per_step, smoothing=w)
+    for name, w, cutoff in kernels:
+        sampler = RollingSampler(model, args.frames_per_step, smoothing=w, smoothing_cutoff=cutoff)
         kernel = sampler.kernel.cpu()
         ratios = [
             clip_speed(filtered(feats, kernel), corpus.skeleton, fps) / base
@@ -87,7 +105,7 @@ def main() -> int:
         streams = [
             sampler.start(args.seed + i, labels=ids(model, a)) for i, a in enumerate(actions)
         ]
-        motions = run_streams(model, sampler, streams, frames, f"smoothing {w}")
+        motions = run_streams(model, sampler, streams, frames, f"smoothing {name}")
         generated = {
             a: {
                 "jerk_mean": round(float(jerk(m).mean()), 1),
@@ -100,8 +118,8 @@ def main() -> int:
             "real_speed_ratio_min": round(min(ratios), 4),
             "generated": generated,
         }
-        report["widths"][str(w)] = row  # type: ignore[index]
-        print(f"w = {w}: {json.dumps(row)}", file=sys.stderr)
+        report["kernels"][name] = row  # type: ignore[index]
+        print(f"{name}: {json.dumps(row)}", file=sys.stderr)
     report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
     write_json(report, args.json)
     return 0

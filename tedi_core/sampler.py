@@ -25,11 +25,14 @@ the default, and 1 where absent.
 
 Smoothing. The network's x0 predictions jitter from frame to frame (its per-frame errors are
 nearly independent: on real windows noised to level 0 the predicted motion's jerk is about 20x
-the real one). With `smoothing` w > 0 each popped frame is replaced by a Gaussian-weighted mean
-(sigma w/2) of the w raw frames popped before it and the w frames after it as this step
-predicts them: a centred low-pass filter at no added latency, since the buffer holds those
-future frames anyway. Only the output is filtered; the buffer, and so the model's own
-continuation, is untouched. Default: metadata["sampling"]["smoothing"], else 0 (off).
+the real one). With `smoothing` w > 0 each popped frame is replaced by a weighted mean of the
+w raw frames popped before it and the w frames after it as this step predicts them: a centred
+low-pass filter at no added latency, since the buffer holds those future frames anyway. Only
+the output is filtered; the buffer, and so the model's own continuation, is untouched. The
+weights (smoothing_kernel) are a Hann-windowed sinc of cutoff `smoothing_cutoff` Hz, flat
+below the cutoff, or without a cutoff a Gaussian of sigma w/2, which also softens the gait
+itself (at w = 3 it keeps 90 % of real walks' joint speed; 6 frames at 5 Hz keep 97 %).
+Defaults: metadata["sampling"]["smoothing"] and ["smoothing_cutoff"], else 0 (off) and none.
 
 Precision. "bfloat16" runs the network under torch.autocast (the buffer, posterior and pins
 stay float32): on this 2-core CPU a batch of 8 streams steps about 1.5x faster, a single stream
@@ -139,6 +142,7 @@ class RollingSampler:
         temperature: float | None = None,
         hot_from: int | None = None,
         smoothing: int | None = None,
+        smoothing_cutoff: float | None = None,
         precision: Precision = "float32",
         guidance: float | None = None,
         traced: bool = False,
@@ -184,9 +188,11 @@ class RollingSampler:
         self.smoothing = int(advised.get("smoothing", 0) if smoothing is None else smoothing)
         if not 0 <= self.smoothing <= self.k - self.s:
             raise ValueError(f"smoothing must lie in [0, {self.k - self.s}], got {self.smoothing}")
-        offsets = torch.arange(-self.smoothing, self.smoothing + 1, device=self.device)
-        sigma = max(self.smoothing, 1) / 2
-        self.kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)  # (2 w + 1,) Gaussian weights
+        cutoff = advised.get("smoothing_cutoff") if smoothing_cutoff is None else smoothing_cutoff
+        self.smoothing_cutoff = None if cutoff is None else float(cutoff)
+        self.kernel = smoothing_kernel(self.smoothing, self.smoothing_cutoff, model.config.fps).to(
+            self.device
+        )  # (2 w + 1,)
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
@@ -469,7 +475,7 @@ class RollingSampler:
         st.labels = torch.cat([st.labels[:, s:], fresh], dim=1)
 
     def _smoothed(self, st: Stream, x0: Tensor) -> Tensor:
-        """(s, C) the popped frames, each a Gaussian-weighted mean of its neighbours.
+        """(s, C) the popped frames, each a weighted mean of its neighbours (self.kernel).
 
         Neighbours before it are the stream's last raw popped frames, after it this step's x0
         predictions of the next `smoothing` buffer positions (the lookahead the buffer has
@@ -490,6 +496,25 @@ class RollingSampler:
             exact = st.pin_mask[:, j] & st.pin_strict[j]  # (C,) strictly pinned channels
             out.append(torch.where(exact, x0[:, j], value))
         return torch.stack(out)
+
+
+def smoothing_kernel(width: int, cutoff: float | None, fps: float) -> Tensor:
+    """(2 width + 1,) output smoothing weights for offsets -width..width (unnormalised).
+
+    With a cutoff (Hz): a low-pass sinc of that cutoff under a Hann window reaching zero just
+    past +-width, whose gain stays near 1 below the cutoff (30 fps, width 6, 5 Hz: 1.00 at
+    1 Hz, 0.97 at 2 Hz, 0.5 at 5 Hz, 0.02 at 8 Hz). Without: a Gaussian of sigma width/2
+    (0.84 at 2 Hz for width 3).
+    """
+    offsets = torch.arange(-width, width + 1, dtype=torch.float64)
+    if cutoff is None:
+        weights = torch.exp(-0.5 * (offsets / (max(width, 1) / 2)) ** 2)
+    else:
+        if not 0 < cutoff < fps / 2:
+            raise ValueError(f"smoothing_cutoff must lie in (0, {fps / 2}) Hz, got {cutoff}")
+        window = 0.5 + 0.5 * torch.cos(math.pi * offsets / (width + 1))
+        weights = torch.sinc(2 * cutoff / fps * offsets) * window
+    return weights.float()
 
 
 def _labels(stream: Stream) -> Tensor:

@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--smoothing",
         type=int,
-        help="output smoothing half-width in frames, using the buffer's lookahead (default: the "
-        "model's advice, 3 for the bundled model; 0: the raw predictions)",
+        help="output smoothing half-width in frames, using the buffer's lookahead, with the "
+        "model's filter (default: the model's advice, 6 frames of a 5 Hz low-pass for the "
+        "bundled model; 0: the raw predictions)",
     )
     parser.add_argument(
         "--action", help="action label of every frame (a conditioned model's; default: none)"

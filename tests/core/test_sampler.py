@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, cast
 
 import pytest
@@ -11,7 +12,7 @@ from tedi_core.checkpoint import TediModel
 from tedi_core.config import ModelConfig
 from tedi_core.features import FeatureLayout
 from tedi_core.normalizer import Normalizer
-from tedi_core.sampler import RollingSampler
+from tedi_core.sampler import RollingSampler, smoothing_kernel
 from tedi_core.unet import Unet1D, UnetConfig
 from tests.synthetic import synthetic_clip
 
@@ -214,19 +215,23 @@ def test_temperature_scales_the_posterior_noise_of_the_hot_levels_only() -> None
         RollingSampler(model, temperature=0.0)
 
 
-@pytest.mark.parametrize("s", [1, 2])
-def test_smoothing_averages_each_popped_frame_with_its_history_and_lookahead(s: int) -> None:
+@pytest.mark.parametrize(("s", "cutoff"), [(1, None), (2, None), (2, 5.0)])
+def test_smoothing_averages_each_popped_frame_with_its_history_and_lookahead(
+    s: int, cutoff: float | None
+) -> None:
     """x0 is the same buffer every step, so each popped frame's neighbours are known: the raw
     frames popped by earlier steps (at most w), then this step's predictions from the frame's
     own position up to w positions further."""
     target = torch.randn(C, K, generator=torch.Generator().manual_seed(3))
     model = make_model(ConstantDenoiser(target))
     w = 2
-    sampler = RollingSampler(model, s, smoothing=w)
+    sampler = RollingSampler(model, s, smoothing=w, smoothing_cutoff=cutoff)
     stream = sampler.start(0)
     steps = 6
     frames = torch.cat(run(sampler, stream, sampler.warmup_steps(stream) + steps))
     kernel = torch.exp(-0.5 * (torch.arange(-w, w + 1) / (w / 2)) ** 2)
+    if cutoff is not None:
+        kernel = smoothing_kernel(w, cutoff, model.config.fps)
     expected = []
     for step in range(steps):
         recent = target[:, :s].T.repeat(step, 1)[-w:]  # raw pops of the earlier steps
@@ -247,8 +252,38 @@ def test_smoothing_is_off_by_default_and_read_from_the_checkpoint() -> None:
     assert RollingSampler(model, 1).smoothing == 0
     advised = dataclasses.replace(model, metadata={"sampling": {"smoothing": 3}})
     assert RollingSampler(advised, 1).smoothing == 3
+    assert RollingSampler(advised, 1).smoothing_cutoff is None
     with pytest.raises(ValueError, match="smoothing must lie"):
         RollingSampler(model, 1, smoothing=K)
+    sinc = dataclasses.replace(
+        model, metadata={"sampling": {"smoothing": 6, "smoothing_cutoff": 5.0}}
+    )
+    sampler = RollingSampler(sinc, 1)
+    assert sampler.smoothing_cutoff == 5.0
+    torch.testing.assert_close(sampler.kernel, smoothing_kernel(6, 5.0, model.config.fps))
+    with pytest.raises(ValueError, match="smoothing_cutoff must lie"):
+        RollingSampler(model, 1, smoothing=3, smoothing_cutoff=model.config.fps / 2)
+
+
+def gain(kernel: torch.Tensor, hz: float, fps: float) -> float:
+    """The frequency response at `hz` of a normalised symmetric kernel."""
+    w = (kernel.numel() - 1) // 2
+    offsets = torch.arange(-w, w + 1, dtype=torch.float64)
+    weights = kernel.double() / kernel.double().sum()
+    return float((weights * torch.cos(2 * math.pi * hz / fps * offsets)).sum())
+
+
+def test_a_sinc_kernel_passes_the_gait_and_stops_the_jitter_where_a_gaussian_softens_both() -> None:
+    fps = 30.0
+    sinc, gauss = smoothing_kernel(6, 5.0, fps), smoothing_kernel(3, None, fps)
+    assert sinc.shape == (13,) and gauss.shape == (7,)
+    torch.testing.assert_close(sinc, sinc.flip(0))
+    assert gain(sinc, 1.0, fps) > 0.99 and gain(sinc, 2.0, fps) > 0.95
+    assert 0.4 < gain(sinc, 5.0, fps) < 0.6
+    assert all(abs(gain(sinc, hz, fps)) < 0.05 for hz in (8.0, 10.0, 12.0, 15.0))
+    assert gain(gauss, 2.0, fps) < 0.86 and gain(gauss, 8.0, fps) < 0.05
+    offsets = torch.arange(-3, 4, dtype=torch.float32)
+    torch.testing.assert_close(gauss, torch.exp(-0.5 * (offsets / 1.5) ** 2))
 
 
 def test_a_smoothed_stream_rebuilt_from_its_state_continues_identically() -> None:
