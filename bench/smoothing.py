@@ -43,11 +43,11 @@ def filtered(features: Tensor, kernel: Tensor) -> Tensor:
     return torch.nn.functional.conv1d(padded, weights.flip(0)[None, None])[:, 0].T
 
 
-def kernel_spec(item: str) -> tuple[str, int, float | None]:
-    """("W" or "W@HZ", half-width, cutoff or None for the Gaussian) of one --kernels item."""
+def kernel_spec(item: str) -> tuple[str, int, float]:
+    """("W" or "W@HZ", half-width, cutoff in Hz or 0 for the Gaussian) of one --kernels item."""
     width, sep, hz = item.strip().partition("@")
     try:
-        return item.strip(), int(width), float(hz) if sep else None
+        return item.strip(), int(width), float(hz) if sep else 0.0  # 0: the Gaussian
     except ValueError:
         raise ValueError(f"{item!r} is neither W nor W@HZ") from None
 

@@ -32,7 +32,8 @@ the output is filtered; the buffer, and so the model's own continuation, is unto
 weights (smoothing_kernel) are a Hann-windowed sinc of cutoff `smoothing_cutoff` Hz, flat
 below the cutoff, or without a cutoff a Gaussian of sigma w/2, which also softens the gait
 itself (at w = 3 it keeps 90 % of real walks' joint speed; 6 frames at 5 Hz keep 97 %).
-Defaults: metadata["sampling"]["smoothing"] and ["smoothing_cutoff"], else 0 (off) and none.
+Defaults: metadata["sampling"]["smoothing"] and ["smoothing_cutoff"], else 0 (off) and none;
+a cutoff of 0 asks for the Gaussian whatever the advice.
 
 Precision. "bfloat16" runs the network under torch.autocast (the buffer, posterior and pins
 stay float32): on this 2-core CPU a batch of 8 streams steps about 1.5x faster, a single stream
@@ -189,7 +190,7 @@ class RollingSampler:
         if not 0 <= self.smoothing <= self.k - self.s:
             raise ValueError(f"smoothing must lie in [0, {self.k - self.s}], got {self.smoothing}")
         cutoff = advised.get("smoothing_cutoff") if smoothing_cutoff is None else smoothing_cutoff
-        self.smoothing_cutoff = None if cutoff is None else float(cutoff)
+        self.smoothing_cutoff = float(cutoff) if cutoff else None  # 0 or none: the Gaussian
         self.kernel = smoothing_kernel(self.smoothing, self.smoothing_cutoff, model.config.fps).to(
             self.device
         )  # (2 w + 1,)

@@ -261,6 +261,9 @@ def test_smoothing_is_off_by_default_and_read_from_the_checkpoint() -> None:
     sampler = RollingSampler(sinc, 1)
     assert sampler.smoothing_cutoff == 5.0
     torch.testing.assert_close(sampler.kernel, smoothing_kernel(6, 5.0, model.config.fps))
+    gaussian = RollingSampler(sinc, 1, smoothing=3, smoothing_cutoff=0)
+    assert gaussian.smoothing_cutoff is None
+    torch.testing.assert_close(gaussian.kernel, smoothing_kernel(3, None, model.config.fps))
     with pytest.raises(ValueError, match="smoothing_cutoff must lie"):
         RollingSampler(model, 1, smoothing=3, smoothing_cutoff=model.config.fps / 2)
 
