@@ -20,6 +20,7 @@ import argparse
 import json
 import statistics
 import sys
+from pathlib import Path
 
 import torch
 from torch import Tensor
@@ -30,6 +31,7 @@ from tedi_core.evaluation.output import write_json
 from tedi_core.features import decode_motion
 from tedi_core.labels import ACTION_KEY
 from tedi_core.metrics import jerk, root_relative_speed
+from tedi_core.motion import Motion
 from tedi_core.sampler import RollingSampler
 from tedi_core.skeleton import Skeleton
 
@@ -71,6 +73,11 @@ def main() -> int:
     parser.add_argument("--frames-per-step", type=int, default=2, help="s of every stream")
     parser.add_argument("--seed", type=int, default=0, help="stream i has seed SEED + i")
     parser.add_argument("--json", help="write the report here")
+    parser.add_argument(
+        "--trace",
+        metavar="PNG",
+        help="also plot the left hand's height in 4 s of the walk stream through every kernel",
+    )
     args = parser.parse_args()
     model = load_advised(parser, args.checkpoint, None)
     try:
@@ -95,6 +102,7 @@ def main() -> int:
         "real_walk_speed_median": round(walk, 4),
         "kernels": {},
     }
+    walks: dict[str, Motion] = {}  # the walk stream through each kernel, for --trace
     for name, w, cutoff in kernels:
         sampler = RollingSampler(model, args.frames_per_step, smoothing=w, smoothing_cutoff=cutoff)
         kernel = sampler.kernel.cpu()
@@ -120,9 +128,43 @@ def main() -> int:
         }
         report["kernels"][name] = row  # type: ignore[index]
         print(f"{name}: {json.dumps(row)}", file=sys.stderr)
+        walks[name] = motions[actions.index("walk")]
     report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
     write_json(report, args.json)
+    if args.trace:
+        plot_trace(walks, args.seed, args.frames_per_step, Path(args.trace))
     return 0
+
+
+def plot_trace(walks: dict[str, Motion], seed: int, step: int, out: Path) -> None:
+    """The left hand's height over 4 s (from 12 s in, or the end) of each kernel's walk."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    for name, motion in walks.items():
+        fps = motion.fps
+        hand = motion.skeleton.names.index("Hand_L")
+        stop = min(motion.num_frames, round(16 * fps))
+        start = max(0, stop - round(4 * fps))
+        height = motion.global_positions()[start:stop, hand, 1]
+        label = "raw" if name == "0" else kernel_label(name)
+        ax.plot([f / fps for f in range(start, stop)], height.numpy(), label=label, lw=1.2)
+    ax.set_xlabel("s")
+    ax.set_ylabel("Hand_L height (cm)")
+    ax.set_title(f"the labelled walk stream (seed {seed}, s = {step}) through each output filter")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    print(f"wrote {out}", file=sys.stderr)
+
+
+def kernel_label(name: str) -> str:
+    width, _, hz = name.partition("@")
+    return f"sinc, {width} frames at {hz} Hz" if hz else f"Gaussian, w = {width}"
 
 
 if __name__ == "__main__":
