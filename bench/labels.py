@@ -4,7 +4,8 @@
         --json docs/figures/labels.json --figures docs/figures
 
 Every stream here goes out as the server sends it (the model's sampling advice, foot lock on),
-at s = --frames-per-step (default 1), and is scored by the motion classifier
+at s = --frames-per-step (default 1), except that a cold stream warms up through every level
+(the server takes TEDI_WARMUP_STEPS = 4 larger steps), and is scored by the motion classifier
 (tedi_core/evaluation/classifier.py), trained on the training files of the same data and
 validated on its validation files.
 
