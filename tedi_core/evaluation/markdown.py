@@ -97,7 +97,9 @@ def replace_kept_section(path: Path, section: list[str]) -> None:
     definitions, replacing what was there."""
     lines = path.read_text().splitlines()
     if KEPT_START in lines and KEPT_END in lines:
-        del lines[lines.index(KEPT_START) : lines.index(KEPT_END) + 1]
+        end = lines.index(KEPT_END) + 1
+        end += end < len(lines) and lines[end] == ""  # the blank line written after it
+        del lines[lines.index(KEPT_START) : end]
     at = lines.index("## Metric definitions") if "## Metric definitions" in lines else len(lines)
     lines[at:at] = [KEPT_START, *section, KEPT_END, ""]
     path.write_text("\n".join(lines) + "\n")

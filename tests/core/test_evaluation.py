@@ -242,7 +242,10 @@ def test_a_kept_section_is_replaced_in_place_before_the_definitions(tmp_path: Pa
     assert kept_section(page) == []
     replace_kept_section(page, ["## Labels", "first"])
     replace_kept_section(page, ["## Labels", "second"])
-    lines = page.read_text().splitlines()
+    once = page.read_text()
+    replace_kept_section(page, ["## Labels", "second"])
+    assert page.read_text() == once  # rewriting the same section changes nothing
+    lines = once.splitlines()
     assert lines.count(KEPT_START) == 1 and "first" not in lines
     assert kept_section(page) == [KEPT_START, "## Labels", "second", KEPT_END]
     assert lines.index(KEPT_END) < lines.index("## Metric definitions")
