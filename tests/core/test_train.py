@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -131,6 +132,9 @@ def test_run_logs_checkpoints_and_resumes(run_setup: tuple[Path, Path], tmp_path
     assert model.step == 6 and model.metadata["data_fingerprint"] == resumed.fingerprint
 
 
+GLOO_ABORT = "terminate called without an active exception"
+
+
 @pytest.mark.slow
 def test_torchrun_with_two_processes_keeps_replicas_identical(
     run_setup: tuple[Path, Path], tmp_path: Path
@@ -159,6 +163,13 @@ def test_torchrun_with_two_processes_keeps_replicas_identical(
         "cpu",
     ]
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    if result.returncode != 0 and GLOO_ABORT in result.stderr:
+        # a rank can die of an exception thrown in one of gloo's own threads, which aborts
+        # the process with GLOO_ABORT (pytorch/gloo#514 reports one such abort); seen in this
+        # project's clean-clone runs. Once more, from scratch; any other failure, or the same
+        # twice, fails the test.
+        shutil.rmtree(out, ignore_errors=True)
+        result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-3000:]
     digests = (out / "replicas.txt").read_text().split("\n")[:2]
     assert len(digests) == 2 and digests[0].split(": ")[1] == digests[1].split(": ")[1]
