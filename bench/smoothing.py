@@ -102,7 +102,7 @@ def main() -> int:
         "real_walk_speed_median": round(walk, 4),
         "kernels": {},
     }
-    walks: dict[str, Motion] = {}  # the walk stream through each kernel, for --trace
+    walks: dict[str, Motion] = {}  # legend label -> the walk stream, for --trace
     for name, w, cutoff in kernels:
         sampler = RollingSampler(model, args.frames_per_step, smoothing=w, smoothing_cutoff=cutoff)
         kernel = sampler.kernel.cpu()
@@ -128,7 +128,8 @@ def main() -> int:
         }
         report["kernels"][name] = row  # type: ignore[index]
         print(f"{name}: {json.dumps(row)}", file=sys.stderr)
-        walks[name] = motions[actions.index("walk")]
+        if args.trace:
+            walks[kernel_label(w, cutoff)] = motions[actions.index("walk")]
     report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
     write_json(report, args.json)
     if args.trace:
@@ -144,13 +145,12 @@ def plot_trace(walks: dict[str, Motion], seed: int, step: int, out: Path) -> Non
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 3.2))
-    for name, motion in walks.items():
+    for label, motion in walks.items():
         fps = motion.fps
         hand = motion.skeleton.names.index("Hand_L")
         stop = min(motion.num_frames, round(16 * fps))
         start = max(0, stop - round(4 * fps))
         height = motion.global_positions()[start:stop, hand, 1]
-        label = "raw" if name == "0" else kernel_label(name)
         ax.plot([f / fps for f in range(start, stop)], height.numpy(), label=label, lw=1.2)
     ax.set_xlabel("s")
     ax.set_ylabel("Hand_L height (cm)")
@@ -162,9 +162,11 @@ def plot_trace(walks: dict[str, Motion], seed: int, step: int, out: Path) -> Non
     print(f"wrote {out}", file=sys.stderr)
 
 
-def kernel_label(name: str) -> str:
-    width, _, hz = name.partition("@")
-    return f"sinc, {width} frames at {hz} Hz" if hz else f"Gaussian, w = {width}"
+def kernel_label(width: int, cutoff: float) -> str:
+    """A kernel_spec's kernel in words, for a legend."""
+    if width == 0:
+        return "raw"
+    return f"sinc, {width} frames at {cutoff:g} Hz" if cutoff else f"Gaussian, w = {width}"
 
 
 if __name__ == "__main__":
