@@ -18,16 +18,16 @@ from pathlib import Path
 
 import torch
 
-from tedi_core.bvh import read_bvh
-from tedi_core.checkpoint import TediModel, load_model
-from tedi_core.dataset import load_corpus
+from tedi_core.data.bvh import read_bvh
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.motion import Motion
+from tedi_core.data.primer import Primer, primer_from_bvh
+from tedi_core.evaluation.metrics import jerk
 from tedi_core.evaluation.output import write_json
-from tedi_core.features import decode_motion
-from tedi_core.generate import generate_motion
-from tedi_core.guidance import Guide, Trajectory
-from tedi_core.metrics import jerk
-from tedi_core.motion import Motion
-from tedi_core.primer import Primer, primer_from_bvh
+from tedi_core.model.checkpoint import TediModel, load_model
+from tedi_core.sampling.generate import generate_motion
+from tedi_core.sampling.inpainting import Guide, Trajectory
 
 PRIMER = "dataset-2_walk_normal_001.bvh"
 GUIDES = [

@@ -44,8 +44,10 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from tedi_core.checkpoint import TediModel, load_model
-from tedi_core.dataset import load_corpus
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.labels import ACTION_KEY, STYLE_KEY
+from tedi_core.data.motion import Motion
 from tedi_core.evaluation.classifier import (
     MotionClassifier,
     cached_classifier,
@@ -53,15 +55,13 @@ from tedi_core.evaluation.classifier import (
     label_accuracy,
 )
 from tedi_core.evaluation.markdown import replace_kept_section
+from tedi_core.evaluation.metrics import jerk, root_relative_speed
 from tedi_core.evaluation.output import write_json
-from tedi_core.features import decode_motion
-from tedi_core.footlock import FootLockConfig
-from tedi_core.generate import decode_generated
-from tedi_core.labels import ACTION_KEY, STYLE_KEY
-from tedi_core.metrics import jerk, root_relative_speed
-from tedi_core.motion import Motion
-from tedi_core.render import filmstrip
-from tedi_core.sampler import RollingSampler, Stream
+from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.checkpoint import TediModel, load_model
+from tedi_core.sampling.footlock import FootLockConfig
+from tedi_core.sampling.generate import decode_generated
+from tedi_core.sampling.sampler import RollingSampler, Stream
 
 LOCOMOTION = (
     "walk",

@@ -18,9 +18,9 @@ import sys
 
 from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
 from tedi_core.evaluation.classifier import cached_classifier, label_accuracy
+from tedi_core.evaluation.metrics import root_relative_speed
 from tedi_core.evaluation.output import write_json
-from tedi_core.metrics import root_relative_speed
-from tedi_core.sampler import RollingSampler
+from tedi_core.sampling.sampler import RollingSampler
 
 
 def main() -> int:

@@ -26,14 +26,14 @@ import torch
 from torch import Tensor
 
 from bench.labels import LOCOMOTION, ids, load_advised, run_streams
-from tedi_core.dataset import load_corpus
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.labels import ACTION_KEY
+from tedi_core.data.motion import Motion
+from tedi_core.data.skeleton import Skeleton
+from tedi_core.evaluation.metrics import jerk, root_relative_speed
 from tedi_core.evaluation.output import write_json
-from tedi_core.features import decode_motion
-from tedi_core.labels import ACTION_KEY
-from tedi_core.metrics import jerk, root_relative_speed
-from tedi_core.motion import Motion
-from tedi_core.sampler import RollingSampler
-from tedi_core.skeleton import Skeleton
+from tedi_core.sampling.sampler import RollingSampler
 
 
 def filtered(features: Tensor, kernel: Tensor) -> Tensor:

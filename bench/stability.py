@@ -2,7 +2,8 @@
 
 For each primer (and a cold start) it generates FRAMES frames and reports, per minute, the
 mean root-relative joint speed and the 60-frame window variance of root-relative joint
-positions (tedi_core.metrics), each as a ratio to the real data's median, plus foot skate.
+positions (tedi_core.evaluation.metrics), each as a ratio to the real data's median, plus
+foot skate.
 A frozen character reads near 0 on both ratios, however smoothly its root glides.
 
     python bench/stability.py --checkpoint runs/default/model.pt \
@@ -10,7 +11,8 @@ A frozen character reads near 0 on both ratios, however smoothly its root glides
         --json docs/figures/stability.json --filmstrips docs/figures
 
 With `--foot-lock` each minute also reports `foot_skate_ratio_locked`, the skating of the same
-frames after the foot lock (tedi_core/footlock.py), and the filmstrips show the locked motion.
+frames after the foot lock (tedi_core/sampling/footlock.py), and the filmstrips show the
+locked motion.
 """
 
 from __future__ import annotations
@@ -24,16 +26,16 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from tedi_core.bvh import read_bvh
-from tedi_core.checkpoint import load_model
-from tedi_core.dataset import load_corpus
+from tedi_core.data.bvh import read_bvh
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.primer import primer_from_bvh
+from tedi_core.evaluation.metrics import foot_skate, root_relative_speed, window_variance
 from tedi_core.evaluation.output import write_json
-from tedi_core.features import decode_motion
-from tedi_core.footlock import FootLockConfig
-from tedi_core.generate import decode_generated, generate_features
-from tedi_core.metrics import foot_skate, root_relative_speed, window_variance
-from tedi_core.primer import primer_from_bvh
-from tedi_core.render import filmstrip
+from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.checkpoint import load_model
+from tedi_core.sampling.footlock import FootLockConfig
+from tedi_core.sampling.generate import decode_generated, generate_features
 
 PRIMERS = {  # kind -> file name in the Bandai Namco set
     "walk": "dataset-2_walk_normal_001.bvh",
@@ -79,8 +81,8 @@ def main() -> int:
     parser.add_argument(
         "--foot-lock",
         action="store_true",
-        help="also report foot skate after the foot lock (tedi_core/footlock.py) and draw the "
-        "filmstrips of the locked motion",
+        help="also report foot skate after the foot lock (tedi_core/sampling/footlock.py) and "
+        "draw the filmstrips of the locked motion",
     )
     args = parser.parse_args()
     model = load_model(args.checkpoint)

@@ -27,11 +27,11 @@ from fastapi.staticfiles import StaticFiles
 from starlette.middleware.cors import CORSMiddleware
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel, load_model
-from tedi_core.footlock import FootLockConfig
-from tedi_core.guidance import Controller, Guide, ScheduleError, Trajectory
-from tedi_core.primer import Primer
-from tedi_core.sampler import Stream
+from tedi_core.data.primer import Primer
+from tedi_core.model.checkpoint import TediModel, load_model
+from tedi_core.sampling.footlock import FootLockConfig
+from tedi_core.sampling.inpainting import Controller, Guide, ScheduleError, Trajectory
+from tedi_core.sampling.sampler import Stream
 from tedi_server import drain, errors, labels, redact, snapshot
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine

@@ -36,7 +36,7 @@ import numpy as np
 from websockets.asyncio.client import connect
 
 from tedi_core.bench.sampler import bench_sampler
-from tedi_core.checkpoint import load_model
+from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
 from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings

@@ -15,9 +15,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from tedi_core.bvh import BvhError, read_bvh
-from tedi_core.checkpoint import TediModel
-from tedi_core.primer import Primer, primer_from_bvh
+from tedi_core.data.bvh import BvhError, read_bvh
+from tedi_core.data.primer import Primer, primer_from_bvh
+from tedi_core.model.checkpoint import TediModel
 
 log = logging.getLogger("tedi_server.clips")
 Source = Literal["bundled", "clips_dir"]

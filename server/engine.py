@@ -18,7 +18,8 @@ time, in order; `Session.in_flight` counts its frames, so the lookahead is not o
 Tracing (TEDI_TRACE, on by default). Between two kernels of an eager forward pass the engine
 thread runs Python and needs the GIL back; whenever the decoder thread or the event loop holds
 it then, the engine waits (up to the 5 ms switch interval). So the samplers run the network as
-a TorchScript trace (tedi_core/traced.py), which holds no GIL for the whole pass. Measured with
+a TorchScript trace (tedi_core/model/traced.py), which holds no GIL for the whole pass.
+Measured with
 `tedi-bench server` on the 2-core CPU, 8 sessions, bfloat16: overhead 3-10 % traced (three
 runs) against 12.5 % eager at s = 1, and 5.8 % against 17.3 % at s = 2 (each the mean of five
 alternating rounds; README). `start` makes the trace (`prepare`, 0.3 s for the default
@@ -55,11 +56,11 @@ from typing import Any, TypeVar
 import torch
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.footlock import FootLock, FootLockConfig, foot_lock_for
-from tedi_core.guidance import Controller
-from tedi_core.primer import Primer
-from tedi_core.sampler import Precision, RollingSampler, StepOutput, Stream, check_guidance
+from tedi_core.data.primer import Primer
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.sampling.footlock import FootLock, FootLockConfig, foot_lock_for
+from tedi_core.sampling.inpainting import Controller
+from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream, check_guidance
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session

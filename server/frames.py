@@ -13,9 +13,9 @@ A frame is the pose of one instant of a session's stream (docs/protocol.md, "Fra
     style      its style label: both only in a conditioned model's frames
 
 Decoding runs in the engine's thread, once per tick for every frame the tick produced. A
-stream's foot lock (tedi_core/footlock.py) corrects its frames there, in order, before anything
-is encoded: rotations and positions are the corrected pose; frames held for a guide are not
-touched.
+stream's foot lock (tedi_core/sampling/footlock.py) corrects its frames there, in order,
+before anything is encoded: rotations and positions are the corrected pose; frames held for
+a guide are not touched.
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ import msgpack
 import numpy as np
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.features import decode
-from tedi_core.footlock import FootLock, held_frames, run_locks
-from tedi_core.rotations import matrix_to_quat
-from tedi_core.skeleton import Skeleton, forward_kinematics
+from tedi_core.data.features import decode
+from tedi_core.data.rotations import matrix_to_quat
+from tedi_core.data.skeleton import Skeleton, forward_kinematics
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.sampling.footlock import FootLock, held_frames, run_locks
 
 WireFormat = Literal["msgpack", "json"]
 

@@ -12,11 +12,11 @@ import math
 
 import torch
 
-from tedi_core.bvh import BvhError, parse_bvh
-from tedi_core.checkpoint import TediModel
-from tedi_core.motion import Motion, snap_fps
-from tedi_core.primer import Primer, primer_from_bvh, primer_from_motion
-from tedi_core.rotations import quat_to_matrix
+from tedi_core.data.bvh import BvhError, parse_bvh
+from tedi_core.data.motion import Motion, snap_fps
+from tedi_core.data.primer import Primer, primer_from_bvh, primer_from_motion
+from tedi_core.data.rotations import quat_to_matrix
+from tedi_core.model.checkpoint import TediModel
 from tedi_server.clips import ClipLibrary
 from tedi_server.errors import ApiError
 from tedi_server.schemas import FramesInput, MotionInput

@@ -1,7 +1,7 @@
 """A session's action and style labels: names to ids, changes mid-stream, the plan ahead.
 
-A conditioned model gives every frame an action and a style (tedi_core/labels.py); the
-sampler keeps them per buffer position and plans later changes (tedi_core/sampler.py,
+A conditioned model gives every frame an action and a style (tedi_core/data/labels.py); the
+sampler keeps them per buffer position and plans later changes (tedi_core/sampling/sampler.py,
 "Labels"). It numbers stream frames; sessions speak seq (seq = offset + stream frame,
 session.py), as guides do. A change from seq n:
 
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.labels import LabelError, Vocabulary
-from tedi_core.sampler import RollingSampler, Stream
+from tedi_core.data.labels import LabelError, Vocabulary
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.sampling.sampler import RollingSampler, Stream
 from tedi_server.errors import ApiError
 from tedi_server.schemas import LabelChange, Labels, LabelsInput, LabelsSet
 from tedi_server.session import Session

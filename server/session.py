@@ -1,9 +1,9 @@
 """One client-facing session: a rolling stream, its schedule, its recent frames and its watchers.
 
 Numbering. Session frames are numbered by `seq` from 0, gap-free for the session's life. The
-stream inside (tedi_core.sampler.Stream) numbers its own frames from 0 too; `offset` maps one
-to the other (seq = offset + stream frame). A new primer starts a new stream at the next
-unused seq, so the numbering never restarts.
+stream inside (tedi_core.sampling.sampler.Stream) numbers its own frames from 0 too;
+`offset` maps one to the other (seq = offset + stream frame). A new primer starts a new
+stream at the next unused seq, so the numbering never restarts.
 
 Threads. The engine's thread steps the stream and appends frames; the event loop reads frames
 and moves client cursors. Every change to the stream, the schedule or the ring happens under
@@ -23,9 +23,9 @@ from typing import Literal
 
 from torch import Tensor
 
-from tedi_core.footlock import FootLock
-from tedi_core.guidance import Controller
-from tedi_core.sampler import Stream
+from tedi_core.sampling.footlock import FootLock
+from tedi_core.sampling.inpainting import Controller
+from tedi_core.sampling.sampler import Stream
 from tedi_server.frames import Frame
 
 GuideState = Literal["scheduled", "playing", "done", "cancelled"]

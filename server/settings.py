@@ -104,7 +104,9 @@ class Settings(BaseSettings):
     )
     max_clients_per_session: int = Field(8, ge=1, description="WebSocket watchers per session")
     foot_lock: bool = Field(
-        True, description="keep planted feet in place (contact-driven leg IK, tedi_core.footlock)"
+        True,
+        description="keep planted feet in place (contact-driven leg IK, "
+        "tedi_core.sampling.footlock)",
     )
 
     @field_validator("device")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tedi_core.bvh import Bvh
+from tedi_core.data.bvh import Bvh
 
 
 def bvh_positions_oracle(bvh: Bvh) -> np.ndarray:

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tedi_core.bvh import write_bvh
-from tedi_core.checkpoint import TediModel
-from tedi_core.labels import Vocabulary
-from tedi_core.motion import Motion
-from tedi_core.rotations import euler_to_matrix
-from tedi_core.skeleton import Skeleton
-from tedi_core.unet import Unet1D
+from tedi_core.data.bvh import write_bvh
+from tedi_core.data.labels import Vocabulary
+from tedi_core.data.motion import Motion
+from tedi_core.data.rotations import euler_to_matrix
+from tedi_core.data.skeleton import Skeleton
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.model.unet import Unet1D
 
 NAMES = ("Hips", "Leg_L", "Foot_L", "Toe_L", "Leg_R", "Foot_R", "Toe_R")
 OFFSETS = [[0, 0, 0], [10, -5, 0], [0, -40, 0], [0, -5, 8], [-10, -5, 0], [0, -40, 0], [0, -5, 8]]

@@ -25,9 +25,9 @@ import torch
 from torch import Tensor
 from torch.utils.flop_counter import FlopCounterMode
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.schedule import staircase
-from tedi_core.unet import LevelConditioning, Unet1D
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.model.schedule import staircase
+from tedi_core.model.unet import LevelConditioning, Unet1D
 
 __all__ = [
     "TARGETS",

@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.sampler import Precision, RollingSampler
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.sampling.sampler import Precision, RollingSampler
 
 
 @dataclass(frozen=True)

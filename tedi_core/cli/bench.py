@@ -23,8 +23,8 @@ from tedi_core.bench.model import (
     check_targets,
 )
 from tedi_core.bench.sampler import bench_sampler, rows_to_dicts
-from tedi_core.checkpoint import CheckpointError, load_model
-from tedi_core.sampler import PRECISIONS
+from tedi_core.model.checkpoint import CheckpointError, load_model
+from tedi_core.sampling.sampler import PRECISIONS
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,10 +9,10 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-from tedi_core.bvh import BvhError, read_bvh, write_bvh
-from tedi_core.dataset import count_windows, load_corpus
-from tedi_core.features import FeatureLayout
-from tedi_core.motion import Motion
+from tedi_core.data.bvh import BvhError, read_bvh, write_bvh
+from tedi_core.data.dataset import count_windows, load_corpus
+from tedi_core.data.features import FeatureLayout
+from tedi_core.data.motion import Motion
 
 DEFAULT_WINDOWS = (64, 96, 128, 160)
 

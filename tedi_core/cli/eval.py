@@ -25,12 +25,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tedi_core.bvh import BvhError, read_bvh
+from tedi_core.data.bvh import BvhError, read_bvh
+from tedi_core.data.features import decode_motion
+from tedi_core.data.motion import Motion
+from tedi_core.data.skeleton import SkeletonError
 from tedi_core.evaluation import classifier, scores
 from tedi_core.evaluation.classifier import ClassifierConfig
-from tedi_core.features import decode_motion
-from tedi_core.motion import Motion
-from tedi_core.skeleton import SkeletonError
 
 
 def build_parser() -> argparse.ArgumentParser:

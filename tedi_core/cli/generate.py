@@ -21,17 +21,17 @@ import numpy as np
 from torch import Tensor
 from tqdm import tqdm
 
-from tedi_core.bvh import BvhError, read_bvh, write_bvh
-from tedi_core.checkpoint import CheckpointError, TediModel, load_model
-from tedi_core.footlock import FootLockConfig
-from tedi_core.generate import decode_generated, generate_features
-from tedi_core.guidance import Guide, Trajectory, trajectory_from_json
-from tedi_core.metrics import summary
-from tedi_core.motion import Motion
-from tedi_core.primer import primer_from_bvh
-from tedi_core.render import filmstrip
-from tedi_core.rotations import matrix_to_quat
-from tedi_core.sampler import check_guidance
+from tedi_core.data.bvh import BvhError, read_bvh, write_bvh
+from tedi_core.data.motion import Motion
+from tedi_core.data.primer import primer_from_bvh
+from tedi_core.data.rotations import matrix_to_quat
+from tedi_core.evaluation.metrics import summary
+from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.checkpoint import CheckpointError, TediModel, load_model
+from tedi_core.sampling.footlock import FootLockConfig
+from tedi_core.sampling.generate import decode_generated, generate_features
+from tedi_core.sampling.inpainting import Guide, Trajectory, trajectory_from_json
+from tedi_core.sampling.sampler import check_guidance
 
 DEFAULT_SECONDS = 20.0
 

@@ -16,12 +16,12 @@ from typing import Any
 
 import torch
 
-from tedi_core.config import TrainConfig, read_config
-from tedi_core.dataset import load_corpus
-from tedi_core.distributed import init_distributed, shutdown
-from tedi_core.features import FeatureLayout
-from tedi_core.labels import Vocabulary
-from tedi_core.train import Trainer
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import FeatureLayout
+from tedi_core.data.labels import Vocabulary
+from tedi_core.model.config import TrainConfig, read_config
+from tedi_core.model.distributed import init_distributed, shutdown
+from tedi_core.model.train import Trainer
 
 
 def build_parser() -> argparse.ArgumentParser:

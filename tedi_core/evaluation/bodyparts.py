@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from tedi_core.skeleton import Skeleton, SkeletonError, side_of
+from tedi_core.data.skeleton import Skeleton, SkeletonError, side_of
 
 _HAND_WORDS = ("hand", "wrist")
 _HEAD_WORDS = ("head",)

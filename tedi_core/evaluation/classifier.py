@@ -37,12 +37,12 @@ import torch
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from tedi_core.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
-from tedi_core.dataset import Corpus, default_cache_dir, load_corpus
-from tedi_core.features import decode_motion
-from tedi_core.labels import NULL, Vocabulary
-from tedi_core.motion import Motion
-from tedi_core.skeleton import Skeleton, SkeletonError
+from tedi_core.data.dataset import Corpus, default_cache_dir, load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.labels import NULL, Vocabulary
+from tedi_core.data.motion import Motion
+from tedi_core.data.skeleton import Skeleton, SkeletonError
+from tedi_core.model.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from tedi_core.data.motion import Motion
 from tedi_core.evaluation.bodyparts import BodyParts, facing
-from tedi_core.motion import Motion
 
 DEFAULT_WINDOW_SECONDS = 4.0
 

@@ -49,10 +49,10 @@ read against.
   vectors (up to 1,000 windows). Read it against the real row: far below means repetitive.
 - **Skate**: the fraction of on-ground foot-joint frames (within 0.03 sizes of the joint's
   resting height on two frames running) whose horizontal speed exceeds 0.2 sizes/s
-  (`tedi_core/metrics.py: foot_skate`). Lower is better; the real row is the floor.
+  (`tedi_core/evaluation/metrics.py: foot_skate`). Lower is better; the real row is the floor.
 - **Jerk, Jerk p95**: third finite difference of root-relative body joint positions times
-  fps^3, mean over joints, per frame (`tedi_core/metrics.py: jerk`); mean and 95th percentile
-  over every frame.
+  fps^3, mean over joints, per frame (`tedi_core/evaluation/metrics.py: jerk`); mean and 95th
+  percentile over every frame.
 - **PJ seams, AUJ seams** (after FlowMDM's peak jerk and area under the jerk): at every seam of
   the outpainting baseline (every K/2 frames), PJ is the largest jerk in the 10 jerk frames
   around the seam and AUJ is the sum over those frames of |jerk - real mean jerk| / fps; both are

@@ -17,10 +17,10 @@ from collections.abc import Callable, Sequence
 import torch
 from torch import Tensor
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.denoiser import Denoiser
-from tedi_core.rootframe import heading_frame
-from tedi_core.schedule import NoiseSchedule
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.model.denoiser import Denoiser
+from tedi_core.model.rootframe import heading_frame
+from tedi_core.model.schedule import NoiseSchedule
 
 
 def seam_frames(window: int, frames: int, primed: bool = False) -> list[int]:

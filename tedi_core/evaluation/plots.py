@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from tedi_core.evaluation import scores
-from tedi_core.metrics import jerk
+from tedi_core.evaluation.metrics import jerk
 
 if TYPE_CHECKING:
     from tedi_core.evaluation.report import Run

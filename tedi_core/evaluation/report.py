@@ -21,21 +21,21 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from tedi_core.bvh import read_bvh
-from tedi_core.checkpoint import TediModel, load_model
-from tedi_core.dataset import load_corpus
+from tedi_core.data.bvh import read_bvh
+from tedi_core.data.dataset import load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.motion import Motion
+from tedi_core.data.primer import Primer, primer_from_bvh
 from tedi_core.evaluation import scores
 from tedi_core.evaluation.markdown import write_markdown
+from tedi_core.evaluation.metrics import jerk
 from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
 from tedi_core.evaluation.plots import collapse_plot, seam_plot
-from tedi_core.features import decode_motion
-from tedi_core.generate import decode_generated, generate_motion
-from tedi_core.guidance import Guide, Trajectory
-from tedi_core.metrics import jerk
-from tedi_core.motion import Motion
-from tedi_core.primer import Primer, primer_from_bvh
-from tedi_core.render import filmstrip
-from tedi_core.sampler import RollingSampler
+from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.checkpoint import TediModel, load_model
+from tedi_core.sampling.generate import decode_generated, generate_motion
+from tedi_core.sampling.inpainting import Guide, Trajectory
+from tedi_core.sampling.sampler import RollingSampler
 
 log = logging.getLogger(__name__)
 

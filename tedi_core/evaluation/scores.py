@@ -9,8 +9,9 @@ Every definition is written out in docs/evaluation.md; in short:
     divergence                   mean distance between streams of several seeds from one primer,
                                  over time; diverge_s: when it reaches half the reference's
                                  distance between random poses
-    foot_skate                   tedi_core.metrics.foot_skate (fraction of ground frames sliding)
-    jerk_mean, jerk_p95          tedi_core.metrics.jerk over all frames, sizes/s^3
+    foot_skate                   tedi_core.evaluation.metrics.foot_skate (fraction of ground
+                                 frames sliding)
+    jerk_mean, jerk_p95          tedi_core.evaluation.metrics.jerk over all frames, sizes/s^3
     pj, auj                      peak jerk and area under |jerk - reference mean jerk| in the
                                  TRANSITION_FRAMES frames around each transition (seam, guide)
     speed_curve, variance_curve  per 60-frame window: mean root-relative joint speed and the
@@ -29,10 +30,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from tedi_core.data.motion import Motion
 from tedi_core.evaluation.bodyparts import BodyParts, facing
 from tedi_core.evaluation.features import geometric_features, kinetic_features, window_frames
-from tedi_core.metrics import foot_skate, jerk, root_relative_speed, window_variance
-from tedi_core.motion import Motion
+from tedi_core.evaluation.metrics import foot_skate, jerk, root_relative_speed, window_variance
 
 COLLAPSE_WINDOW = 60  # frames per point of the collapse curves (the paper's windowed variance)
 TRANSITION_FRAMES = 10  # jerk frames around a transition that PJ and AUJ look at

@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 import torch
 
-from tedi_core.checkpoint import TediModel
-from tedi_core.config import ModelConfig
-from tedi_core.features import FeatureLayout
-from tedi_core.normalizer import Normalizer
-from tedi_core.skeleton import Skeleton
-from tedi_core.unet import Unet1D, UnetConfig
+from tedi_core.data.features import FeatureLayout
+from tedi_core.data.normalizer import Normalizer
+from tedi_core.data.skeleton import Skeleton
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.model.config import ModelConfig
+from tedi_core.model.unet import Unet1D, UnetConfig
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
 from tests.server.conftest import K, LiveServer, make_server, run_server, tiny_model

@@ -11,10 +11,10 @@ import torch
 from tedi_client.bvh import format_bvh, matrix_to_euler_zxy, quat_to_matrix, write_bvh
 from tedi_client.frames import Frame
 from tedi_client.records import Skeleton
-from tedi_core.bvh import parse_bvh, read_bvh
-from tedi_core.motion import Motion
-from tedi_core.rotations import euler_to_matrix
-from tedi_core.rotations import quat_to_matrix as core_quat_to_matrix
+from tedi_core.data.bvh import parse_bvh, read_bvh
+from tedi_core.data.motion import Motion
+from tedi_core.data.rotations import euler_to_matrix
+from tedi_core.data.rotations import quat_to_matrix as core_quat_to_matrix
 
 # joint_Root (a carrier) > Hips (the root) > Spine > Head, and Hips > Leg
 CARRIER = Skeleton(

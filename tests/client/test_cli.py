@@ -10,7 +10,7 @@ import pytest
 
 from tedi_client import Client
 from tedi_client.cli import build_parser, main
-from tedi_core.bvh import format_bvh, read_bvh
+from tedi_core.data.bvh import format_bvh, read_bvh
 from tests.server.conftest import LiveServer
 from tests.synthetic import synthetic_clip
 

@@ -29,7 +29,7 @@ from tedi_client import (
     Unauthorized,
 )
 from tedi_client.errors import api_error
-from tedi_core.bvh import format_bvh
+from tedi_core.data.bvh import format_bvh
 from tests.server.conftest import LiveServer, make_server
 from tests.synthetic import synthetic_clip
 

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from tedi_client import Client, Frame, write_bvh
-from tedi_core.bvh import read_bvh
-from tedi_core.motion import Motion
-from tedi_core.rotations import quat_to_matrix
+from tedi_core.data.bvh import read_bvh
+from tedi_core.data.motion import Motion
+from tedi_core.data.rotations import quat_to_matrix
 from tests.client.conftest import CARRIER_OFFSET
 from tests.server.conftest import LiveServer
 

@@ -21,7 +21,7 @@ from tedi_client import (
     StreamLost,
     write_bvh,
 )
-from tedi_core.bvh import read_bvh
+from tedi_core.data.bvh import read_bvh
 from tedi_server.frames import decode_message
 from tests.client.conftest import DropProxy
 from tests.server.conftest import LiveServer, make_server

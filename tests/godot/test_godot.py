@@ -26,7 +26,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tedi_core.skeleton import Skeleton
+from tedi_core.data.skeleton import Skeleton
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
 from tests.server.conftest import (

@@ -8,7 +8,7 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from tedi_core.bvh import format_bvh
+from tedi_core.data.bvh import format_bvh
 from tests.server.conftest import LiveServer, make_server
 from tests.server.test_stream import frames, hello
 from tests.synthetic import synthetic_clip

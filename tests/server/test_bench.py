@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tedi_core.checkpoint import model_payload, save_checkpoint
+from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.bench import PeakRss, bench_server, rss_mb
 from tests.server.conftest import tiny_model
 

@@ -15,7 +15,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tedi_core.sampler import RollingSampler
+from tedi_core.sampling.sampler import RollingSampler
 from tests.server.conftest import LiveServer, make_server
 from tests.server.probes import HealthProbe, Watcher
 from tests.server.test_stream import frames, hello

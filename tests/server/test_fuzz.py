@@ -20,7 +20,7 @@ from schemathesis.checks import positive_data_acceptance
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tedi_core.bvh import format_bvh
+from tedi_core.data.bvh import format_bvh
 from tests.server.conftest import LiveServer, make_server
 from tests.server.probes import Watcher
 from tests.synthetic import synthetic_clip

@@ -19,7 +19,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tedi_core.bvh import format_bvh
+from tedi_core.data.bvh import format_bvh
 from tedi_server.process import ServerProcess
 from tests.server.probes import HealthProbe, Watcher
 from tests.server.test_soak import tiny_checkpoint

@@ -12,7 +12,7 @@ import pytest
 import torch
 from websockets.sync.client import connect
 
-from tedi_core.sampler import RollingSampler
+from tedi_core.sampling.sampler import RollingSampler
 from tedi_server.engine import _restore, _save
 from tests.server.conftest import K, LiveServer, make_server, tiny_conditioned_model
 from tests.server.test_api import error, guide_bvh

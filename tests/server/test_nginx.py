@@ -27,7 +27,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tedi_core.checkpoint import model_payload, save_checkpoint
+from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.cli import drain_main
 from tedi_server.frames import decode_message
 from tedi_server.process import free_port

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from tedi_core.checkpoint import model_payload, save_checkpoint
 from tedi_core.cli.bench import main
+from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.soak import Histogram, Reader, soak
 from tests.server.conftest import tiny_model
 

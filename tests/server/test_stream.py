@@ -13,16 +13,16 @@ import torch
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-from tedi_core.bvh import format_bvh
-from tedi_core.generate import generate_features
-from tedi_core.guidance import Guide, Trajectory
-from tedi_core.motion import Motion
-from tedi_core.primer import primer_from_bvh, primer_from_motion
-from tedi_core.rotations import quat_to_matrix
+from tedi_core.data.bvh import format_bvh
+from tedi_core.data.motion import Motion
+from tedi_core.data.primer import primer_from_bvh, primer_from_motion
+from tedi_core.data.rotations import quat_to_matrix
+from tedi_core.sampling.generate import generate_features
+from tedi_core.sampling.inpainting import Guide, Trajectory
 from tedi_server.app import create_app
 from tedi_server.frames import decode_frames, decode_message
 from tedi_server.settings import Settings
-from tests.core.test_guidance import SnapDenoiser
+from tests.core.sampling.test_inpainting import SnapDenoiser
 from tests.server.conftest import LiveServer, make_server, run_server, tiny_model
 from tests.synthetic import legged_skeleton, synthetic_clip
 
@@ -280,8 +280,9 @@ def test_a_deleted_session_closes_its_stream(live: LiveServer, pace: str) -> Non
 
 def test_a_guide_arrives_exactly_at_its_promised_frames() -> None:
     """With a denoiser that reads back what the buffer holds (SnapDenoiser, see
-    tests/core/test_guidance.py), every frame of a guide sent as JSON frames reaches the client
-    exactly, placed where the stream is: same rotations, per-frame root displacement, height."""
+    tests/core/sampling/test_inpainting.py), every frame of a guide sent as JSON frames reaches
+    the client exactly, placed where the stream is: same rotations, per-frame root displacement,
+    height."""
     gen = torch.Generator().manual_seed(0)
     quats = torch.nn.functional.normalize(torch.randn(8, 7, 4, generator=gen), dim=-1)
     root = torch.randn(8, 3, generator=gen) * 30 + torch.tensor([0.0, 90.0, 0.0])

@@ -19,8 +19,8 @@ import pytest
 from PIL import Image, ImageChops
 from websockets.sync.client import connect
 
-from tedi_core.bvh import write_bvh
-from tedi_core.checkpoint import load_model
+from tedi_core.data.bvh import write_bvh
+from tedi_core.model.checkpoint import load_model
 from tedi_server.app import create_app
 from tedi_server.frames import decode_message
 from tedi_server.settings import Settings

@@ -12,8 +12,8 @@ from tedi_core.bench.model import (
     bench_model,
     check_targets,
 )
-from tedi_core.checkpoint import TediModel, load_model
-from tests.core.test_checkpoint import tiny_checkpoint
+from tedi_core.model.checkpoint import TediModel, load_model
+from tests.core.model.test_checkpoint import tiny_checkpoint
 
 
 @pytest.fixture()

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tedi_core.cli.bench import main
-from tests.core.test_checkpoint import tiny_checkpoint
+from tests.core.model.test_checkpoint import tiny_checkpoint
 
 REPORT_KEYS = {"gflop_per_frame", "parameters", "window", "device", "threads", "torch", "results"}
 ROW_KEYS = {
@@ -96,7 +96,7 @@ def test_a_missing_checkpoint_is_exit_code_2_with_a_message(
 def test_a_missing_default_model_is_exit_code_2_with_a_message(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setattr("tedi_core.checkpoint.DEFAULT_MODEL", "absent-for-this-test.pt")
+    monkeypatch.setattr("tedi_core.model.checkpoint.DEFAULT_MODEL", "absent-for-this-test.pt")
     assert main(["model"]) == 2
     assert "bundled default model is missing" in capsys.readouterr().err
 

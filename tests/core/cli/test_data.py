@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from tedi_core.bvh import read_bvh, write_bvh
 from tedi_core.cli.data import main
+from tedi_core.data.bvh import read_bvh, write_bvh
 from tests.synthetic import synthetic_clip
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tedi_core.bvh import read_bvh, write_bvh
-from tedi_core.checkpoint import model_payload, save_checkpoint
 from tedi_core.cli.generate import main
-from tests.core.test_checkpoint import tiny_checkpoint
+from tedi_core.data.bvh import read_bvh, write_bvh
+from tedi_core.model.checkpoint import model_payload, save_checkpoint
+from tests.core.model.test_checkpoint import tiny_checkpoint
 from tests.server.conftest import tiny_conditioned_model
 from tests.synthetic import synthetic_clip
 

@@ -1,0 +1,72 @@
+from __future__ import annotations
+
+import torch
+
+from tedi_core.data.features import FeatureLayout, encode
+from tedi_core.data.normalizer import Normalizer
+from tedi_core.model.losses import TediLoss
+from tests.synthetic import synthetic_clip
+
+
+def batch() -> tuple[TediLoss, torch.Tensor]:
+    motion = synthetic_clip(frames=32, fps=30.0, seed=0)
+    contacts = torch.zeros(32, 4, dtype=torch.float64)
+    contacts[:, 0] = 1.0  # the left heel says planted all along
+    feats = encode(motion, contacts).float()
+    norm = Normalizer.fit([feats])
+    loss = TediLoss(motion.skeleton, norm, fps=30.0)
+    return loss, norm.normalize(feats).T.unsqueeze(0)  # (1, C, K)
+
+
+def test_perfect_prediction_has_zero_reconstruction_and_fk_loss() -> None:
+    loss, x0 = batch()
+    terms = loss(x0.clone(), x0)
+    assert float(terms.recon) == 0.0 and float(terms.fk) == 0.0
+
+
+def test_foot_loss_is_the_speed_of_feet_labelled_planted() -> None:
+    loss, x0 = batch()
+    moving = loss(x0, x0).foot  # the synthetic root walks forward: the "planted" foot slides
+    layout = FeatureLayout(7)
+    still = x0.clone()
+    raw = loss.normalizer.denormalize(still.transpose(1, 2))
+    raw[..., layout.root_xz] = 0.0  # stop the root and freeze the pose: no foot moves
+    raw[..., layout.root_height] = raw[:, :1, layout.root_height]
+    raw[..., layout.rotations] = raw[:, :1, layout.rotations]
+    frozen = loss(loss.normalizer.normalize(raw).transpose(1, 2), x0).foot
+    assert float(moving) > 0.1 and float(frozen) < 1e-4
+
+
+def test_losses_are_weighted_into_the_total_and_differentiable() -> None:
+    loss, x0 = batch()
+    pred = (x0 + 0.1 * torch.randn_like(x0)).requires_grad_()
+    terms = loss(pred, x0)
+    expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot
+    torch.testing.assert_close(terms.total, expected)
+    terms.total.backward()
+    assert pred.grad is not None and torch.isfinite(pred.grad).all()
+
+
+def test_velocity_loss_charges_jitter_and_not_a_steady_offset() -> None:
+    loss, x0 = batch()
+    layout = FeatureLayout(7)
+    raw = loss.normalizer.denormalize(x0.transpose(1, 2))
+    knee = layout.rotations.start + 6 * 2  # one joint's 6D rotation channels
+    steady, jitter = raw.clone(), raw.clone()
+    steady[..., knee : knee + 6] += 0.05  # the same pose error on every frame
+    sign = torch.tensor([1.0, -1.0]).repeat(16)[None, :, None]  # +, -, +, ... over the frames
+    jitter[..., knee : knee + 6] += 0.05 * sign
+    terms = [loss(loss.normalizer.normalize(f).transpose(1, 2), x0) for f in (steady, jitter)]
+    assert float(terms[0].fk) > 1e-4 and float(terms[1].fk) > 1e-4  # both are off the pose
+    # a steady pose error moves only as much as the pose it sits on; jitter moves every frame
+    assert float(terms[1].vel) > 20 * float(terms[0].vel)
+
+
+def test_the_velocity_weight_enters_the_total() -> None:
+    loss, x0 = batch()
+    weighted = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_vel=2.0)
+    pred = x0 + 0.1 * torch.randn_like(x0)
+    terms = weighted(pred, x0)
+    expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot + 2.0 * terms.vel
+    torch.testing.assert_close(terms.total, expected)
+    assert float(terms.vel) > 0
