@@ -58,6 +58,7 @@ from tedi_core.evaluation.markdown import replace_kept_section
 from tedi_core.evaluation.metrics import jerk, root_relative_speed
 from tedi_core.evaluation.output import write_json
 from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.advice import FIELDS as ADVICE_FIELDS
 from tedi_core.model.checkpoint import TediModel, load_model
 from tedi_core.sampling.footlock import FootLockConfig
 from tedi_core.sampling.generate import decode_generated
@@ -127,22 +128,9 @@ def real_speeds(data: str, fps: float, span: int) -> RealReference:
     return RealReference(medians, roots, reference, styles)
 
 
-ADVICE_KEYS = ("temperature", "hot_from", "smoothing", "smoothing_cutoff", "guidance")
-
-
 def with_advice(model: TediModel, spec: str) -> TediModel:
-    """`model` with its metadata["sampling"] overridden by "key=value,..." (ADVICE_KEYS)."""
-    advice = dict(model.metadata.get("sampling", {}))
-    for item in spec.split(","):
-        key, sep, value = item.partition("=")
-        if not sep or key.strip() not in ADVICE_KEYS:
-            raise ValueError(f"--advice wants KEY=VALUE items with KEY in {ADVICE_KEYS}: {item!r}")
-        try:
-            number = float(value)
-        except ValueError:
-            raise ValueError(f"--advice {key.strip()}: {value!r} is not a number") from None
-        advice[key.strip()] = int(number) if key.strip() in ("hot_from", "smoothing") else number
-    return dataclasses.replace(model, metadata={**model.metadata, "sampling": advice})
+    """`model` with its sampling advice overridden by "key=value,..." (SamplingAdvice fields)."""
+    return dataclasses.replace(model, advice=model.advice.overridden(spec))
 
 
 def load_advised(
@@ -671,7 +659,7 @@ def main() -> int:
         "--advice",
         metavar="KEY=VALUE,...",
         help="override the checkpoint's sampling advice for every stream here "
-        f"({', '.join(ADVICE_KEYS)}; e.g. temperature=1.4,guidance=4)",
+        f"({', '.join(ADVICE_FIELDS)}; e.g. temperature=1.4,guidance=4)",
     )
     parser.add_argument("--json", help="write the report here")
     parser.add_argument("--figures", help="folder for labels-long.png and labels-switches.png")
@@ -703,7 +691,7 @@ def main() -> int:
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
         "step": model.step,
-        "sampling": model.metadata.get("sampling", {}),
+        "sampling": model.advice.to_dict(),
         "seed": args.seed,
         "real_speed_median": {a: round(medians[a], 4) for a in ["walk", *actions] if a in medians},
         "classifier": {  # on real windows of the validation files

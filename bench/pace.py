@@ -72,7 +72,7 @@ def main() -> int:
     report = {
         "checkpoint": args.checkpoint or "bundled default",
         "step": model.step,
-        "sampling": model.metadata.get("sampling", {}),
+        "sampling": model.advice.to_dict(),
         "frames_per_step": args.frames_per_step,
         "minutes": args.minutes,
         "real_walk_speed_median": round(walk, 4),

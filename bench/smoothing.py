@@ -97,7 +97,7 @@ def main() -> int:
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
         "step": model.step,
-        "sampling": model.metadata.get("sampling", {}),
+        "sampling": model.advice.to_dict(),
         "real_clips": len(real),
         "real_walk_speed_median": round(walk, 4),
         "kernels": {},

@@ -152,7 +152,7 @@ def main() -> int:
                 title=f"{kind}: last 8 s of {args.frames / fps / 60:.1f} min, seed {args.seed}"
                 + (", foot lock" if locked is not None else ""),
             )
-    sampling = {"temperature": args.temperature, **model.metadata.get("sampling", {})}
+    sampling = {"temperature": args.temperature, **model.advice.to_dict()}
     if args.temperature is not None:
         sampling["temperature"] = args.temperature
     if args.smoothing is not None:

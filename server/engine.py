@@ -57,10 +57,11 @@ import torch
 from torch import Tensor
 
 from tedi_core.data.primer import Primer
+from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.sampling.inpainting import Controller
-from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream, check_guidance
+from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session

@@ -6,7 +6,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from tedi_core.sampling.sampler import MAX_GUIDANCE
+from tedi_core.model.advice import MAX_GUIDANCE
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 # World positions in the model's units (cm for the bundled model), 10 km either way: finite is

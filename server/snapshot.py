@@ -21,9 +21,10 @@ import torch
 from torch import Tensor
 
 from tedi_core.data.rotations import quat_to_matrix
+from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.inpainting import Controller
-from tedi_core.sampling.sampler import RollingSampler, Stream, check_guidance
+from tedi_core.sampling.sampler import RollingSampler, Stream
 from tedi_server.frames import Frame
 from tedi_server.labels import MAX_PLANNED, check_ids
 from tedi_server.session import GuideRecord, Session

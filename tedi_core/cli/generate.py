@@ -27,11 +27,11 @@ from tedi_core.data.primer import primer_from_bvh
 from tedi_core.data.rotations import matrix_to_quat
 from tedi_core.evaluation.metrics import summary
 from tedi_core.evaluation.render import filmstrip
+from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import CheckpointError, TediModel, load_model
 from tedi_core.sampling.footlock import FootLockConfig
 from tedi_core.sampling.generate import decode_generated, generate_features
 from tedi_core.sampling.inpainting import Guide, Trajectory, trajectory_from_json
-from tedi_core.sampling.sampler import check_guidance
 
 DEFAULT_SECONDS = 20.0
 

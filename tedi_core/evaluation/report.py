@@ -126,7 +126,7 @@ def run_report(
                 "temperature": m.temperature,
                 "smoothing": m.smoothing,
                 "frames_per_step": m.frames_per_step,
-                "advice": models[m.role].metadata.get("sampling", {}),
+                "advice": models[m.role].advice.to_dict(),
             }
             for m in METHODS
         },

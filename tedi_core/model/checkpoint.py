@@ -10,7 +10,7 @@ model bundled in the package.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from torch import Tensor
 from tedi_core.data.features import FeatureLayout
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.skeleton import Skeleton
+from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.config import ModelConfig
 from tedi_core.model.unet import Unet1D
 
@@ -42,7 +43,8 @@ class TediModel:
     layout: FeatureLayout
     normalizer: Normalizer
     step: int
-    metadata: dict[str, Any]
+    metadata: dict[str, Any]  # provenance: data fingerprint, training config, ...
+    advice: SamplingAdvice = field(default_factory=SamplingAdvice)  # the sampler's defaults
 
 
 def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> None:
@@ -79,9 +81,13 @@ def model_payload(
     weights: dict[str, Tensor],
     step: int,
     metadata: dict[str, Any] | None = None,
+    advice: SamplingAdvice | None = None,
 ) -> dict[str, Any]:
-    """The part of a checkpoint that sampling needs."""
+    """The part of a checkpoint that sampling needs; the advice goes in metadata["sampling"]."""
     layout = FeatureLayout.for_skeleton(skeleton)
+    meta = dict(metadata or {})
+    if advice is not None:
+        meta["sampling"] = advice.to_dict()
     return {
         "config": config.to_dict(),
         "skeleton": skeleton.to_dict(),
@@ -89,7 +95,7 @@ def model_payload(
         "normalizer": normalizer.to_dict(),
         "weights": {k: v.detach().cpu() for k, v in weights.items()},
         "step": step,
-        "metadata": metadata or {},
+        "metadata": meta,
     }
 
 
@@ -106,7 +112,9 @@ def load_model(path: str | os.PathLike[str] | None = None, device: str = "cpu") 
         network = Unet1D(config.unet)
         weights = {k: v.float() for k, v in data["weights"].items()}
         network.load_state_dict(weights)
-    except (KeyError, TypeError, RuntimeError) as err:
+        metadata = dict(data.get("metadata", {}))
+        advice = SamplingAdvice.from_dict(metadata.pop("sampling", {}))
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"{path}: incomplete or inconsistent checkpoint: {err}") from err
     if layout.channels != config.unet.channels:
         raise CheckpointError(
@@ -120,7 +128,8 @@ def load_model(path: str | os.PathLike[str] | None = None, device: str = "cpu") 
         layout,
         normalizer,
         int(data["step"]),
-        dict(data.get("metadata", {})),
+        metadata,
+        advice,
     )
 
 

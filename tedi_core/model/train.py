@@ -52,6 +52,7 @@ from tedi_core.data.features import FeatureLayout
 from tedi_core.data.labels import NULL
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.rotations import sixd_to_matrix
+from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.checkpoint import model_payload, read_checkpoint, save_checkpoint
 from tedi_core.model.config import ModelConfig, TrainConfig
 from tedi_core.model.denoiser import Denoiser
@@ -191,8 +192,10 @@ class Trainer:
         self.mirror = Mirror.for_skeleton(skel, _sample_rotations(self.train_clips, self.layout))
         self.top_joints = [j for j, p in enumerate(skel.parents) if p < 0]
         init = read_checkpoint(train_cfg.init) if train_cfg.init else None
-        # a warm start keeps the sampling advice of the model it starts from (RollingSampler)
-        self.sampling = dict(init["metadata"].get("sampling", {})) if init else {}
+        # a warm start keeps the sampling advice of the model it starts from
+        self.advice = (
+            SamplingAdvice.from_dict(init["metadata"].get("sampling", {})) if init else None
+        )
         self.normalizer = (
             Normalizer.from_dict(init["normalizer"]) if init else self._fit_normalizer()
         )
@@ -493,10 +496,15 @@ class Trainer:
             "train_config": self.cfg.to_dict(),
             "data_root": self.corpus.root,
             "clips": len(self.corpus.clips),
-            **({"sampling": self.sampling} if self.sampling else {}),
         }
         payload = model_payload(
-            self.model_cfg, self.corpus.skeleton, self.normalizer, self.ema.weights, self.step, meta
+            self.model_cfg,
+            self.corpus.skeleton,
+            self.normalizer,
+            self.ema.weights,
+            self.step,
+            meta,
+            self.advice,
         )
         save_checkpoint(self.files.model, payload)
         state = {

@@ -88,6 +88,7 @@ import torch
 from torch import Tensor
 
 from tedi_core.data.labels import NULL
+from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.denoiser import Denoiser
 from tedi_core.model.rootframe import heading_frame
@@ -174,22 +175,19 @@ class RollingSampler:
             model.config.skip_power,
             heading_frame(model.config.root_frame, model.skeleton, model.layout, model.normalizer),
         )
-        advised = model.metadata.get("sampling", {})
-        self.guidance = float(advised.get("guidance", 1.0) if guidance is None else guidance)
-        check_guidance(self.guidance)
-        self.temperature = float(
-            advised.get("temperature", 1.0) if temperature is None else temperature
-        )
-        self.hot_from = int(advised.get("hot_from", 0) if hot_from is None else hot_from)
+        advice = model.advice
+        self.guidance = check_guidance(advice.guidance if guidance is None else float(guidance))
+        self.temperature = float(advice.temperature if temperature is None else temperature)
+        self.hot_from = int(advice.hot_from if hot_from is None else hot_from)
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
         scale = torch.ones(self.k, device=self.device)  # per target level
         scale[max(0, self.hot_from) :] = self.temperature
         self.noise_scale = scale
-        self.smoothing = int(advised.get("smoothing", 0) if smoothing is None else smoothing)
+        self.smoothing = int(advice.smoothing if smoothing is None else smoothing)
         if not 0 <= self.smoothing <= self.k - self.s:
             raise ValueError(f"smoothing must lie in [0, {self.k - self.s}], got {self.smoothing}")
-        cutoff = advised.get("smoothing_cutoff") if smoothing_cutoff is None else smoothing_cutoff
+        cutoff = advice.smoothing_cutoff if smoothing_cutoff is None else smoothing_cutoff
         self.smoothing_cutoff = float(cutoff) if cutoff else None  # 0 or none: the Gaussian
         self.kernel = smoothing_kernel(self.smoothing, self.smoothing_cutoff, model.config.fps).to(
             self.device
@@ -523,12 +521,3 @@ def _labels(stream: Stream) -> Tensor:
         raise ValueError("a stream of a conditioned model needs labels (start it with start())")
     return stream.labels
 
-
-def check_guidance(scale: float) -> float:
-    """`scale` if it is a usable classifier-free guidance scale (finite, 0 to 10)."""
-    if not (math.isfinite(scale) and 0.0 <= scale <= MAX_GUIDANCE):
-        raise ValueError(f"guidance must lie in [0, {MAX_GUIDANCE}], got {scale}")
-    return float(scale)
-
-
-MAX_GUIDANCE = 10.0

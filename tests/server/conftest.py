@@ -19,6 +19,7 @@ from tedi_core.data.features import FeatureLayout
 from tedi_core.data.labels import Vocabulary
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.skeleton import Skeleton
+from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.config import ModelConfig
 from tedi_core.model.unet import Unet1D, UnetConfig
@@ -51,9 +52,8 @@ def tiny_model(window: int = K, skeleton: Skeleton | None = None, smoothing: int
     mean[layout.contacts] = 0.5
     norm = Normalizer(mean, torch.ones(layout.channels))
     metadata: dict[str, Any] = {"data_fingerprint": "tiny"}
-    if smoothing:
-        metadata["sampling"] = {"smoothing": smoothing}
-    return TediModel(config, network, skel, layout, norm, 7, metadata)
+    advice = SamplingAdvice(smoothing=smoothing)
+    return TediModel(config, network, skel, layout, norm, 7, metadata, advice)
 
 
 VOCAB = Vocabulary(("run", "walk", "wave"), ("happy", "tired"))
@@ -64,9 +64,10 @@ def tiny_conditioned_model(guidance: float | None = None, smoothing: int = 0) ->
     changes the frames); `guidance` the default scale its metadata advises."""
     base = conditioned(tiny_model(smoothing=smoothing), VOCAB)
     metadata = {**base.metadata, "data_fingerprint": "tiny-conditioned"}
+    advice = base.advice
     if guidance is not None:
-        metadata["sampling"] = {**metadata.get("sampling", {}), "guidance": guidance}
-    return dataclasses.replace(base, metadata=metadata)
+        advice = dataclasses.replace(advice, guidance=guidance)
+    return dataclasses.replace(base, metadata=metadata, advice=advice)
 
 
 @dataclass

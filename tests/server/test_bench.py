@@ -34,7 +34,9 @@ def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) ->
     weights = model.network.state_dict()
     save_checkpoint(
         path,
-        model_payload(model.config, model.skeleton, model.normalizer, weights, 7, model.metadata),
+        model_payload(
+            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
+        ),
     )
     report = bench_server(2, 1.0, str(path), threads=1, fast_seconds=1.0, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0

@@ -120,7 +120,9 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
     weights = model.network.state_dict()
     save_checkpoint(
         checkpoint,
-        model_payload(model.config, model.skeleton, model.normalizer, weights, 7, model.metadata),
+        model_payload(
+            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
+        ),
     )
     ports = {tag: free_port() for tag in TAGS}
     procs: dict[str, subprocess.Popen[bytes]] = {}

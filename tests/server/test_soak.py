@@ -18,7 +18,9 @@ def tiny_checkpoint(folder: Path) -> str:
     weights = model.network.state_dict()
     save_checkpoint(
         path,
-        model_payload(model.config, model.skeleton, model.normalizer, weights, 7, model.metadata),
+        model_payload(
+            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
+        ),
     )
     return str(path)
 

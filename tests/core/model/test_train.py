@@ -12,6 +12,7 @@ import torch
 
 from tedi_core.data.dataset import load_corpus
 from tedi_core.data.labels import Vocabulary
+from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.checkpoint import load_model, read_checkpoint, save_checkpoint
 from tedi_core.model.config import ModelConfig, TrainConfig, read_config
 from tedi_core.model.distributed import DistInfo
@@ -209,7 +210,7 @@ def test_a_conditioned_warm_start_begins_as_the_model_it_starts_from(
         )
     warm.run()
     after = load_model(tmp_path / "warm" / "model.pt")
-    assert after.config.vocabulary == vocab and after.metadata["sampling"] == advised
+    assert after.config.vocabulary == vocab and after.advice == SamplingAdvice.from_dict(advised)
     with torch.no_grad():
         with_labels = after.network(x, levels, labels=labels)
         assert not torch.allclose(with_labels, after.network(x, levels))

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 
 from tedi_core.data.features import FeatureLayout
 from tedi_core.data.normalizer import Normalizer
+from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.config import ModelConfig
 from tedi_core.model.unet import Unet1D, UnetConfig
@@ -250,14 +251,12 @@ def test_smoothing_is_off_by_default_and_read_from_the_checkpoint() -> None:
     target = torch.randn(C, K, generator=torch.Generator().manual_seed(3))
     model = make_model(ConstantDenoiser(target))
     assert RollingSampler(model, 1).smoothing == 0
-    advised = dataclasses.replace(model, metadata={"sampling": {"smoothing": 3}})
+    advised = dataclasses.replace(model, advice=SamplingAdvice(smoothing=3))
     assert RollingSampler(advised, 1).smoothing == 3
     assert RollingSampler(advised, 1).smoothing_cutoff is None
     with pytest.raises(ValueError, match="smoothing must lie"):
         RollingSampler(model, 1, smoothing=K)
-    sinc = dataclasses.replace(
-        model, metadata={"sampling": {"smoothing": 6, "smoothing_cutoff": 5.0}}
-    )
+    sinc = dataclasses.replace(model, advice=SamplingAdvice(smoothing=6, smoothing_cutoff=5.0))
     sampler = RollingSampler(sinc, 1)
     assert sampler.smoothing_cutoff == 5.0
     torch.testing.assert_close(sampler.kernel, smoothing_kernel(6, 5.0, model.config.fps))
