@@ -321,7 +321,7 @@ class Engine:
 
         A session failing alone MAX_FAILURES times in a row is closed (Session.error)."""
         sampler = self.samplers[s]
-        saved = [_save(x.stream) for x in batch]
+        saved = [x.stream.copy() for x in batch]
         started = time.perf_counter()
         try:
             outputs = sampler.step([x.stream for x in batch])
@@ -329,7 +329,7 @@ class Engine:
             log.exception("engine step of %d sessions failed; stepping them one by one", len(batch))
             self.metrics.engine_errors.inc()
             for x, state in zip(batch, saved, strict=True):
-                _restore(x.stream, state)
+                x.stream.restore(state)
             return [pair for x in batch if (pair := self._step_alone(sampler, x)) is not None]
         self.metrics.step_seconds.observe(time.perf_counter() - started)
         self.metrics.batch_size.observe(len(batch))
@@ -338,11 +338,11 @@ class Engine:
         return [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
 
     def _step_alone(self, sampler: RollingSampler, x: Session) -> tuple[Session, StepOutput] | None:
-        saved = _save(x.stream)
+        saved = x.stream.copy()
         try:
             out = sampler.step([x.stream])[0]
         except Exception as err:
-            _restore(x.stream, saved)
+            x.stream.restore(saved)
             x.failures += 1
             log.warning("session %s: step failed (%d in a row): %s", x.id, x.failures, err)
             if x.failures >= MAX_FAILURES:
@@ -411,42 +411,3 @@ def _ids(out: StepOutput) -> Tensor:
     if out.labels is None:
         raise ValueError("a conditioned model's step output carries no labels")
     return out.labels
-
-
-def _save(stream: Stream) -> tuple[Any, ...]:
-    """What RollingSampler.step changes on a stream (it replaces tensors, never edits the old;
-    set_labels clones before it edits, and label_plan loses entries, so it is copied)."""
-    return (
-        stream.buffer,
-        stream.levels,
-        stream.generator.get_state(),
-        stream.head,
-        stream.pin_values,
-        stream.pin_mask,
-        stream.pin_strict,
-        dict(stream.pending),
-        stream.recent,
-        stream.labels,
-        stream.label_base,
-        dict(stream.label_plan),
-        stream.guidance,
-    )
-
-
-def _restore(stream: Stream, saved: tuple[Any, ...]) -> None:
-    (
-        stream.buffer,
-        stream.levels,
-        generator_state,
-        stream.head,
-        stream.pin_values,
-        stream.pin_mask,
-        stream.pin_strict,
-        stream.pending,
-        stream.recent,
-        stream.labels,
-        stream.label_base,
-        stream.label_plan,
-        stream.guidance,
-    ) = saved
-    stream.generator.set_state(generator_state)

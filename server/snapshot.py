@@ -13,41 +13,22 @@ the last seq it saw, as on the original (drain.py).
 
 from __future__ import annotations
 
-import base64
 from typing import Any
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from tedi_core.data.rotations import quat_to_matrix
-from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.inpainting import Controller
-from tedi_core.sampling.sampler import RollingSampler, Stream
+from tedi_core.sampling.sampler import RollingSampler
+from tedi_core.sampling.stream import Stream, tensor_from_json, tensor_to_json
 from tedi_server.frames import Frame
-from tedi_server.labels import MAX_PLANNED, check_ids
+from tedi_server.labels import MAX_PLANNED
 from tedi_server.session import GuideRecord, Session
 
 FORMAT = "tedi-stream-session/1"
 MAX_SEQ = 2**53  # frame numbers above are refused: no session lives that long
-
-
-def tensor_to_json(t: Tensor) -> dict[str, Any]:
-    arr = t.detach().cpu().contiguous().numpy()
-    return {
-        "dtype": str(arr.dtype),
-        "shape": list(arr.shape),
-        "data": base64.b64encode(arr.tobytes()).decode(),
-    }
-
-
-def tensor_from_json(data: Any, dtypes: tuple[str, ...]) -> Tensor:
-    if not isinstance(data, dict) or data.get("dtype") not in dtypes:
-        raise ValueError(f"expected a tensor of dtype {dtypes}")
-    shape = [int(x) for x in data["shape"]]
-    arr = np.frombuffer(base64.b64decode(data["data"], validate=True), dtype=data["dtype"])
-    return torch.from_numpy(arr.reshape(shape).copy())
 
 
 def model_identity(model: TediModel) -> dict[str, Any]:
@@ -75,25 +56,7 @@ def _take(session: Session, model: TediModel) -> dict[str, Any]:
         "next_seq": session.next_seq,
         "origin": session.origin.tolist(),
         "primer": session.primer_name,
-        "stream": {
-            "buffer": tensor_to_json(st.buffer),
-            "levels": tensor_to_json(st.levels),
-            "generator": tensor_to_json(st.generator.get_state()),
-            "head": st.head,
-            "pin_values": tensor_to_json(st.pin_values),
-            "pin_mask": tensor_to_json(st.pin_mask),
-            "pin_strict": tensor_to_json(st.pin_strict),
-            "pending": [
-                [frame, tensor_to_json(v), tensor_to_json(m), strict]
-                for frame, (v, m, strict) in sorted(st.pending.items())
-            ],
-            "warmup_stride": st.warmup_stride,
-            "recent": None if st.recent is None else tensor_to_json(st.recent),
-            "labels": None if st.labels is None else tensor_to_json(st.labels),
-            "label_base": None if st.label_base is None else tensor_to_json(st.label_base),
-            "label_plan": [[f, ids.tolist()] for f, ids in sorted(st.label_plan.items())],
-            "guidance": st.guidance,
-        },
+        "stream": st.to_json(),
         "controller": ctl.state(),
         "guides": [
             {
@@ -140,50 +103,16 @@ def _restore(
     session_id: str,
     history_frames: int,
 ) -> Session:
-    c, k = sampler.channels, sampler.k
     s = data["stream"]
-    floats, longs, bools = ("float32",), ("int64",), ("bool",)
-    buffer = tensor_from_json(s["buffer"], floats)
-    levels = tensor_from_json(s["levels"], longs)
-    pin_values = tensor_from_json(s["pin_values"], floats)
-    pin_mask = tensor_from_json(s["pin_mask"], bools)
-    pin_strict = tensor_from_json(s["pin_strict"], bools)
-    for name, t, shape in (
-        ("buffer", buffer, (c, k)),
-        ("levels", levels, (k,)),
-        ("pin_values", pin_values, (c, k)),
-        ("pin_mask", pin_mask, (c, k)),
-        ("pin_strict", pin_strict, (k,)),
-    ):
-        if tuple(t.shape) != shape:
-            raise ValueError(f"snapshot {name} has shape {tuple(t.shape)}, expected {shape}")
-    if not bool(torch.isfinite(buffer).all()):
-        raise ValueError("snapshot buffer holds values that are not finite")
-    _check_counters(data, s, levels, sampler)
-    gen = torch.Generator(device=sampler.device)
-    gen.set_state(tensor_from_json(s["generator"], ("uint8",)))
-    device = sampler.device
-    pending = {
-        int(frame): (
-            tensor_from_json(v, floats).to(device),
-            tensor_from_json(m, bools).to(device),
-            bool(strict),
-        )
-        for frame, v, m, strict in s["pending"]
-    }
-    stream = Stream(
-        buffer=buffer.to(device),
-        levels=levels.to(device),
-        generator=gen,
-        head=int(s["head"]),
-        pin_values=pin_values.to(device),
-        pin_mask=pin_mask.to(device),
-        pin_strict=pin_strict.to(device),
-        pending=pending,
-        warmup_stride=int(s["warmup_stride"]),
-        recent=_recent(s.get("recent"), c, sampler),
-    )
-    _restore_labels(stream, s, model, sampler)
+    _check_counters(data, s, sampler)
+    if len(s.get("label_plan") or []) > MAX_PLANNED:
+        raise ValueError(f"snapshot label_plan has more than {MAX_PLANNED} changes")
+    stream = Stream.from_json(s, sampler.device)
+    if "guidance" not in s:  # taken before labels existed: the sampler's guidance
+        stream.guidance = sampler.guidance
+    if stream.recent is None:  # no smoothing history
+        stream.recent = torch.zeros(sampler.channels, 0, device=sampler.device)
+    sampler.check(stream)
     controller = Controller(sampler, stream)
     controller.load_state(data["controller"])
     session = Session(
@@ -226,20 +155,14 @@ def _in_range(name: str, value: Any, low: int, high: int) -> int:
     return number
 
 
-def _check_counters(
-    data: dict[str, Any], stream: dict[str, Any], levels: Tensor, sampler: RollingSampler
-) -> None:
-    """Refuse counters a stream cannot have: the engine would fail on every tick of a stream
-    with a warm-up stride below 1 or levels outside the staircase (and every session with it),
-    and a head far below 0 would burn forward passes for nothing."""
+def _check_counters(data: dict[str, Any], stream: dict[str, Any], sampler: RollingSampler) -> None:
+    """Refuse counters a session cannot have (the stream's own are RollingSampler.check's):
+    a head far below 0 would burn forward passes for nothing."""
     k = sampler.k
     _in_range("seed", data["seed"], 0, 2**63)
     offset = _in_range("offset", data["offset"], 0, MAX_SEQ)
     _in_range("next_seq", data["next_seq"], offset, MAX_SEQ)
     _in_range("stream head", stream["head"], -k, MAX_SEQ)
-    _in_range("warmup_stride", stream["warmup_stride"], 1, k - sampler.s + 1)
-    if bool((levels < 0).any()) or bool((levels >= k).any()):
-        raise ValueError(f"snapshot levels must lie in [0, {k})")
     for g in data["guides"]:
         _in_range("guide start", g["start"], -MAX_SEQ, MAX_SEQ)
         _in_range("guide stop", g["stop"], -MAX_SEQ, MAX_SEQ)
@@ -299,49 +222,6 @@ def _history_from_json(data: Any, model: TediModel, next_seq: int, fps: float) -
         )
         for i in range(n)
     ]
-
-
-def _recent(data: Any, channels: int, sampler: RollingSampler) -> Tensor:
-    """The stream's smoothing history: (C, <= sampler.smoothing) float32, empty when absent."""
-    if data is None:
-        return torch.zeros(channels, 0, device=sampler.device)
-    recent = tensor_from_json(data, ("float32",))
-    if recent.ndim != 2 or recent.shape[0] != channels or recent.shape[1] > sampler.smoothing:
-        raise ValueError(
-            f"snapshot recent has shape {tuple(recent.shape)}, expected ({channels}, "
-            f"<= {sampler.smoothing})"
-        )
-    if not bool(torch.isfinite(recent).all()):
-        raise ValueError("snapshot recent holds values that are not finite")
-    return recent.to(sampler.device)
-
-
-def _restore_labels(
-    stream: Stream, data: dict[str, Any], model: TediModel, sampler: RollingSampler
-) -> None:
-    """The stream's labels, plan and guidance; a snapshot without them (taken before labels
-    existed) keeps the defaults: no label, no plan, the sampler's guidance."""
-    stream.guidance = check_guidance(float(data.get("guidance", sampler.guidance)))
-    if data.get("labels") is None:
-        if data.get("label_base") is not None or data.get("label_plan"):
-            raise ValueError("snapshot label_base or label_plan given without labels")
-        return
-    labels = tensor_from_json(data["labels"], ("int64",))
-    base = tensor_from_json(data["label_base"], ("int64",))
-    if tuple(labels.shape) != (2, sampler.k) or tuple(base.shape) != (2,):
-        raise ValueError(f"snapshot labels must be (2, {sampler.k}) and label_base (2,)")
-    check_ids(model, labels, "snapshot labels")
-    check_ids(model, base, "snapshot label_base")
-    plan: dict[int, Tensor] = {}
-    top = stream.head + sampler.k
-    if len(data["label_plan"]) > MAX_PLANNED:
-        raise ValueError(f"snapshot label_plan has more than {MAX_PLANNED} changes")
-    for frame, ids in data["label_plan"]:
-        ids = torch.tensor(ids, dtype=torch.long).reshape(2)
-        check_ids(model, ids, "snapshot label_plan")
-        plan[_in_range("label_plan frame", frame, top, MAX_SEQ)] = ids.to(sampler.device)
-    stream.labels, stream.label_base = labels.to(sampler.device), base.to(sampler.device)
-    stream.label_plan = plan
 
 
 def _history_labels(

@@ -81,7 +81,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import torch
@@ -95,33 +95,12 @@ from tedi_core.model.rootframe import heading_frame
 from tedi_core.model.schedule import NoiseSchedule, staircase
 from tedi_core.model.traced import TracedNetwork
 from tedi_core.model.unet import LevelConditioning, Unet1D
+from tedi_core.sampling.stream import Stream
 
 DEFAULT_MARGIN = 5
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
 CONDITIONING_CACHE = 64  # label patterns whose staircase conditioning is kept (~0.9 MB each)
-
-
-@dataclass
-class Stream:
-    """One endless motion stream; all tensors are normalised features on the sampler's device."""
-
-    buffer: Tensor  # (C, K) the noisy motion buffer
-    levels: Tensor  # (K,) the current level of each buffer position
-    generator: torch.Generator  # this stream's own noise source: reproducible whatever the batch
-    head: int  # absolute stream frame at buffer position 0 (negative while the primer drains)
-    pin_values: Tensor  # (C, K) clean values pinned at buffer positions
-    pin_mask: Tensor  # (C, K) bool, which channels of which positions are pinned
-    pin_strict: Tensor  # (K,) bool, pins honoured inside the margin too (the primer)
-    pending: dict[int, tuple[Tensor, Tensor, bool]] = field(default_factory=dict)
-    # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
-    warmup_stride: int = 1  # levels a position moves down per warm-up step (s: the paper's pace)
-    recent: Tensor | None = None  # (C, <= smoothing) the last raw popped frames, oldest first
-    labels: Tensor | None = None  # (2, K) long: action and style id of each buffer position
-    label_base: Tensor | None = None  # (2,) long: the labels of frames pushed from now on...
-    label_plan: dict[int, Tensor] = field(default_factory=dict)
-    # ...except from each planned absolute frame (beyond the buffer) on: frame -> (2,) ids
-    guidance: float = 1.0  # classifier-free guidance scale w (conditioned models only)
 
 
 @dataclass(frozen=True)
@@ -248,6 +227,69 @@ class RollingSampler:
             for i in range(kept.shape[0]):
                 self.pin(stream, stream.head + i, values[i], strict=True)
         return stream
+
+    def check(self, stream: Stream) -> Stream:
+        """`stream` if this sampler can step it (one made elsewhere: a snapshot's); ValueError
+        naming the field otherwise. Its tensors have this model's shapes and finite values,
+        its levels and warm-up stride are in range, its labels are ids the model knows."""
+        c, k = self.channels, self.k
+        for name, shape in (
+            ("buffer", (c, k)),
+            ("levels", (k,)),
+            ("pin_values", (c, k)),
+            ("pin_mask", (c, k)),
+            ("pin_strict", (k,)),
+        ):
+            if tuple(getattr(stream, name).shape) != shape:
+                got = tuple(getattr(stream, name).shape)
+                raise ValueError(f"stream {name} has shape {got}, expected {shape}")
+        if not bool(torch.isfinite(stream.buffer).all()):
+            raise ValueError("stream buffer holds values that are not finite")
+        if bool((stream.levels < 0).any()) or bool((stream.levels >= k).any()):
+            raise ValueError(f"stream levels must lie in [0, {k})")
+        if not 1 <= stream.warmup_stride <= k - self.s:
+            raise ValueError(f"stream warmup_stride must lie in [1, {k - self.s}]")
+        if stream.head < -k:
+            raise ValueError(f"stream head {stream.head} is below {-k}")
+        for values, mask, _ in stream.pending.values():
+            if tuple(values.shape) != (c,) or tuple(mask.shape) != (c,):
+                raise ValueError(f"stream pending pins must be ({c},) values and mask")
+            if not bool(torch.isfinite(values).all()):
+                raise ValueError("stream pending pins hold values that are not finite")
+        recent = stream.recent
+        if recent is not None and (
+            recent.ndim != 2 or recent.shape[0] != c or recent.shape[1] > self.smoothing
+        ):
+            raise ValueError(
+                f"stream recent has shape {tuple(recent.shape)}, expected ({c}, "
+                f"<= {self.smoothing})"
+            )
+        if recent is not None and not bool(torch.isfinite(recent).all()):
+            raise ValueError("stream recent holds values that are not finite")
+        self._check_labels(stream)
+        check_guidance(stream.guidance)
+        return stream
+
+    def _check_labels(self, stream: Stream) -> None:
+        if stream.labels is None:
+            if stream.label_base is not None or stream.label_plan:
+                raise ValueError("stream label_base or label_plan given without labels")
+            return
+        base = stream.label_base
+        if tuple(stream.labels.shape) != (2, self.k) or base is None or tuple(base.shape) != (2,):
+            raise ValueError(f"stream labels must be (2, {self.k}) and label_base (2,)")
+        limits = (self.model.config.unet.num_actions, self.model.config.unet.num_styles)
+        top = stream.head + self.k
+        for what, ids in (
+            ("labels", stream.labels),
+            ("label_base", base),
+            *(("label_plan", v) for v in stream.label_plan.values()),
+        ):
+            for row, limit in enumerate(limits):
+                if bool((ids[row] < 0).any()) or bool((ids[row] > limit).any()):
+                    raise ValueError(f"stream {what} row {row} holds ids outside [0, {limit}]")
+        if any(frame < top for frame in stream.label_plan):
+            raise ValueError(f"stream label_plan frames must lie beyond the buffer (>= {top})")
 
     def warmup_steps(self, stream: Stream) -> int:
         """Steps before the stream's first emitted frame (0 once it is streaming)."""

@@ -13,7 +13,6 @@ import torch
 from websockets.sync.client import connect
 
 from tedi_core.sampling.sampler import RollingSampler
-from tedi_server.engine import _restore, _save
 from tests.server.conftest import K, LiveServer, make_server, tiny_conditioned_model
 from tests.server.test_api import error, guide_bvh
 from tests.server.test_stream import frames, hello
@@ -278,17 +277,17 @@ def test_snapshot_and_restore_continue_labels_and_a_pending_plan_bit_for_bit(
 
 
 def test_a_failed_step_puts_the_labels_plan_and_guidance_back() -> None:
-    """The engine rolls a stream back when a batched step raises (engine.py, isolation): the
+    """The engine rolls a stream back when a batched step raises (Stream.copy and restore): the
     labels, the plan the step consumed and the guidance come back with the buffer."""
     sampler = RollingSampler(tiny_conditioned_model(), smoothing=0)
     vocab = sampler.model.config.vocabulary
     stream = sampler.start(seed=5, labels=vocab.encode("walk", "happy"), guidance=2.0)
     sampler.set_labels(stream, vocab.encode("run", None), frame=K + 1)  # planned
-    saved = _save(stream)
+    saved = stream.copy()
     first = [sampler.step([stream])[0] for _ in range(2 * K)]  # K - 1 of them warm up
     stream.guidance = 3.0
     assert stream.label_plan == {}  # consumed by the steps
-    _restore(stream, saved)
+    stream.restore(saved)
     assert (list(stream.label_plan), stream.guidance) == ([K + 1], 2.0)
     again = [sampler.step([stream])[0] for _ in range(2 * K)]
     pairs = [(a, b) for a, b in zip(first, again, strict=True) if a.emitted]

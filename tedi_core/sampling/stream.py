@@ -1,0 +1,144 @@
+"""One stream's state: the rolling buffer and everything that decides its next frames.
+
+A Stream is what RollingSampler.step() reads and replaces. This module is its one definition,
+with the two things done to a whole stream outside the sampler: a cheap copy to put back when
+a batched step fails (`copy`/`restore`), and plain JSON to move it to another server
+(`to_json`/`from_json`, the "stream" part of a session snapshot). Both go field by field over
+the dataclass, so a field added here is carried by both.
+
+The sampler never writes into a tensor it was given: step() and set_labels() build new tensors
+and assign them (pin() writes into the pin tensors in place, but only between steps, under the
+caller's lock). So a copy may share the tensors; only the containers and the random generator,
+which change in place, are copied.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+
+@dataclass
+class Stream:
+    """One endless motion stream; all tensors are normalised features on the sampler's device."""
+
+    buffer: Tensor  # (C, K) the noisy motion buffer
+    levels: Tensor  # (K,) the current level of each buffer position
+    generator: torch.Generator  # this stream's own noise source: reproducible whatever the batch
+    head: int  # absolute stream frame at buffer position 0 (negative while the primer drains)
+    pin_values: Tensor  # (C, K) clean values pinned at buffer positions
+    pin_mask: Tensor  # (C, K) bool, which channels of which positions are pinned
+    pin_strict: Tensor  # (K,) bool, pins honoured inside the margin too (the primer)
+    pending: dict[int, tuple[Tensor, Tensor, bool]] = field(default_factory=dict)
+    # absolute frame -> (values (C,), mask (C,), strict) for pins not yet inside the buffer
+    warmup_stride: int = 1  # levels a position moves down per warm-up step (s: the paper's pace)
+    recent: Tensor | None = None  # (C, <= smoothing) the last raw popped frames, oldest first
+    labels: Tensor | None = None  # (2, K) long: action and style id of each buffer position
+    label_base: Tensor | None = None  # (2,) long: the labels of frames pushed from now on...
+    label_plan: dict[int, Tensor] = field(default_factory=dict)
+    # ...except from each planned absolute frame (beyond the buffer) on: frame -> (2,) ids
+    guidance: float = 1.0  # classifier-free guidance scale w (conditioned models only)
+
+    # -- copy and put back --------------------------------------------------------------------
+    def copy(self) -> Stream:
+        """A copy to `restore` from: shares the tensors, owns its containers and generator."""
+        generator = torch.Generator(device=self.generator.device)
+        generator.set_state(self.generator.get_state())
+        return dataclasses.replace(
+            self, generator=generator, pending=dict(self.pending), label_plan=dict(self.label_plan)
+        )
+
+    def restore(self, saved: Stream) -> None:
+        """Become `saved` (a copy() of this stream), in place: every field and the generator's
+        state, so whoever holds this object sees the stream as it was."""
+        for f in dataclasses.fields(self):
+            if f.name != "generator":
+                setattr(self, f.name, getattr(saved, f.name))
+        self.pending, self.label_plan = dict(saved.pending), dict(saved.label_plan)
+        self.generator.set_state(saved.generator.get_state())
+
+    # -- plain JSON -----------------------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        """Every field as JSON: tensors as dtype, shape and base64 bytes (tensor_to_json)."""
+        return {
+            "buffer": tensor_to_json(self.buffer),
+            "levels": tensor_to_json(self.levels),
+            "generator": tensor_to_json(self.generator.get_state()),
+            "head": self.head,
+            "pin_values": tensor_to_json(self.pin_values),
+            "pin_mask": tensor_to_json(self.pin_mask),
+            "pin_strict": tensor_to_json(self.pin_strict),
+            "pending": [
+                [frame, tensor_to_json(v), tensor_to_json(m), strict]
+                for frame, (v, m, strict) in sorted(self.pending.items())
+            ],
+            "warmup_stride": self.warmup_stride,
+            "recent": None if self.recent is None else tensor_to_json(self.recent),
+            "labels": None if self.labels is None else tensor_to_json(self.labels),
+            "label_base": None if self.label_base is None else tensor_to_json(self.label_base),
+            "label_plan": [[f, ids.tolist()] for f, ids in sorted(self.label_plan.items())],
+            "guidance": self.guidance,
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], device: torch.device) -> Stream:
+        """The stream of `to_json` output, each tensor of the dtype its field has; ValueError
+        (or KeyError, TypeError for a missing or mistyped field) otherwise. Shapes and ranges
+        are the sampler's to check (RollingSampler.check): they depend on the model."""
+        floats, longs, bools = ("float32",), ("int64",), ("bool",)
+
+        def tensor(value: Any, dtypes: tuple[str, ...]) -> Tensor:
+            return tensor_from_json(value, dtypes).to(device)
+
+        def optional(key: str, dtypes: tuple[str, ...]) -> Tensor | None:
+            return None if data.get(key) is None else tensor(data[key], dtypes)
+
+        generator = torch.Generator(device=device)
+        generator.set_state(tensor_from_json(data["generator"], ("uint8",)))
+        return cls(
+            buffer=tensor(data["buffer"], floats),
+            levels=tensor(data["levels"], longs),
+            generator=generator,
+            head=int(data["head"]),
+            pin_values=tensor(data["pin_values"], floats),
+            pin_mask=tensor(data["pin_mask"], bools),
+            pin_strict=tensor(data["pin_strict"], bools),
+            pending={
+                int(frame): (tensor(v, floats), tensor(m, bools), bool(strict))
+                for frame, v, m, strict in data["pending"]
+            },
+            warmup_stride=int(data["warmup_stride"]),
+            recent=optional("recent", floats),
+            labels=optional("labels", longs),
+            label_base=optional("label_base", longs),
+            label_plan={
+                int(frame): torch.tensor(ids, dtype=torch.long, device=device).reshape(2)
+                for frame, ids in data.get("label_plan") or []
+            },
+            guidance=float(data.get("guidance", 1.0)),
+        )
+
+
+def tensor_to_json(t: Tensor) -> dict[str, Any]:
+    """{"dtype", "shape", "data": base64 of the bytes}: exact, whatever the dtype."""
+    arr = t.detach().cpu().contiguous().numpy()
+    return {
+        "dtype": str(arr.dtype),
+        "shape": list(arr.shape),
+        "data": base64.b64encode(arr.tobytes()).decode(),
+    }
+
+
+def tensor_from_json(data: Any, dtypes: tuple[str, ...]) -> Tensor:
+    """The tensor of tensor_to_json output, refused unless its dtype is one of `dtypes`."""
+    if not isinstance(data, dict) or data.get("dtype") not in dtypes:
+        raise ValueError(f"expected a tensor of dtype {dtypes}")
+    shape = [int(x) for x in data["shape"]]
+    arr = np.frombuffer(base64.b64decode(data["data"], validate=True), dtype=data["dtype"])
+    return torch.from_numpy(arr.reshape(shape).copy())
