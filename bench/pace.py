@@ -7,23 +7,26 @@
 every action runs with every seed of `--seeds`, all streams in one batch at s =
 --frames-per-step, as the server sends them (the checkpoint's sampling advice, or `--advice`).
 Per stream: the mean root-relative joint speed of each minute against the real walking median
-(issue 10's bar: at least 0.5 in every minute) and the motion classifier's accuracy on the
-requested action; then the lowest minute of all.
+(the bar: at least 0.5 in every minute) and the motion classifier's accuracy on the
+requested action; then the lowest minute of all. The streams are
+tedi_core/evaluation/streams.py's, the real medians tedi_core/evaluation/realdata.py's.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
-from bench.labels import LOCOMOTION, ids, load_advised, real_speeds, run_streams
-from tedi_core.evaluation.classifier import cached_classifier, label_accuracy
-from tedi_core.evaluation.metrics import root_relative_speed
+from tedi_core.evaluation.classifier import LOCOMOTION, cached_classifier, label_accuracy
+from tedi_core.evaluation.labelruns import rounded, speed_per_minute
 from tedi_core.evaluation.output import write_json
+from tedi_core.evaluation.realdata import real_speeds
+from tedi_core.evaluation.streams import ids, load_advised, run_streams
 from tedi_core.sampling.sampler import RollingSampler
 
 
-def main() -> int:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", help="a conditioned model.pt (default: the bundled one)")
     parser.add_argument("--data", required=True, help="the data the model was trained on")
@@ -33,38 +36,42 @@ def main() -> int:
     parser.add_argument("--frames-per-step", type=int, default=2, help="s of every stream")
     parser.add_argument("--advice", metavar="KEY=VALUE,...", help="as in bench/labels.py")
     parser.add_argument("--json", help="write the report here")
-    args = parser.parse_args()
-    model = load_advised(parser, args.checkpoint, args.advice)
+    return parser
+
+
+def main() -> int:
+    cli = parser()
+    args = cli.parse_args()
+    try:
+        model = load_advised(args.checkpoint, args.advice)
+        sampler = RollingSampler(model, args.frames_per_step)
+    except ValueError as err:
+        cli.error(str(err))
     vocabulary = model.config.vocabulary
     actions = args.actions.split(",")
     unknown = [a for a in actions if a not in vocabulary.actions]
     if unknown:
-        parser.error(f"the model knows no action {unknown}; it knows {list(vocabulary.actions)}")
+        cli.error(f"the model knows no action {unknown}; it knows {list(vocabulary.actions)}")
     seeds = [int(x) for x in args.seeds.split(",")]
     minute = round(60 * model.config.fps)
     frames = round(args.minutes * minute)
     if frames < minute:
-        parser.error("--minutes must be at least 1")
+        cli.error("--minutes must be at least 1")
     classifier = cached_classifier(args.data)
     walk = real_speeds(args.data, model.config.fps, model.config.window).medians["walk"]
-    sampler = RollingSampler(model, args.frames_per_step)
     plan = [(a, seed) for a in actions for seed in seeds]
     streams = [sampler.start(seed, labels=ids(model, a)) for a, seed in plan]
-    motions = run_streams(model, sampler, streams, frames, "streams")
-    rows = []
+    motions = run_streams(sampler, streams, frames, "streams")
+    rows: list[dict[str, Any]] = []
     for (action, seed), motion in zip(plan, motions, strict=True):
-        speed = root_relative_speed(motion).double()
-        per_minute = [
-            round(float(speed[i : i + minute].mean()) / walk, 3)
-            for i in range(0, motion.num_frames - minute + 1, minute)
-        ]
+        per_minute = speed_per_minute(motion, walk)
         accuracy = label_accuracy(classifier, motion, action).action
         rows.append(
             {
                 "action": action,
                 "seed": seed,
                 "speed_vs_walk": per_minute,
-                "action_accuracy": None if accuracy is None else round(accuracy, 3),
+                "action_accuracy": rounded(accuracy),
             }
         )
         print(f"{action:16s} seed {seed}: {per_minute} accuracy {accuracy}", file=sys.stderr)

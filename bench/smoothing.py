@@ -12,37 +12,24 @@ or "W@HZ" (its Hann-windowed sinc of cutoff HZ over W frames each side; sampler.
   the checkpoint's other sampling advice), sampled with that kernel: mean jerk and mean
   root-relative joint speed (ratio to the real walking median). Every kernel draws the same
   streams (same seeds), so the differences are the filter's.
+
+The figures are tedi_core/evaluation/smoothing.py's; this script parses, runs and writes them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 from pathlib import Path
 
-import torch
-from torch import Tensor
-
-from bench.labels import LOCOMOTION, ids, load_advised, run_streams
 from tedi_core.data.dataset import load_corpus
-from tedi_core.data.features import decode_motion
-from tedi_core.data.labels import ACTION_KEY
 from tedi_core.data.motion import Motion
-from tedi_core.data.skeleton import Skeleton
-from tedi_core.evaluation.metrics import jerk, root_relative_speed
+from tedi_core.evaluation.classifier import LOCOMOTION
 from tedi_core.evaluation.output import write_json
+from tedi_core.evaluation.smoothing import RealClips, kernel_run
+from tedi_core.evaluation.streams import load_advised
 from tedi_core.sampling.sampler import RollingSampler
-
-
-def filtered(features: Tensor, kernel: Tensor) -> Tensor:
-    """(N, C) features, each frame the kernel-weighted mean of its neighbours (ends repeated)."""
-    w = (kernel.numel() - 1) // 2
-    x = features.T[:, None, :]  # (C, 1, N)
-    padded = torch.nn.functional.pad(x, (w, w), mode="replicate")
-    weights = (kernel / kernel.sum()).to(features)
-    return torch.nn.functional.conv1d(padded, weights.flip(0)[None, None])[:, 0].T
 
 
 def kernel_spec(item: str) -> tuple[str, int, float]:
@@ -54,12 +41,7 @@ def kernel_spec(item: str) -> tuple[str, int, float]:
         raise ValueError(f"{item!r} is neither W nor W@HZ") from None
 
 
-def clip_speed(features: Tensor, skeleton: Skeleton, fps: float) -> float:
-    """Mean root-relative joint speed (sizes/s) of a real clip's (N, C) features."""
-    return float(root_relative_speed(decode_motion(features, skeleton, fps)).mean())
-
-
-def main() -> int:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", help="a conditioned model.pt (default: the bundled one)")
     parser.add_argument("--data", required=True, help="the data the model was trained on")
@@ -78,58 +60,44 @@ def main() -> int:
         metavar="PNG",
         help="also plot the left hand's height in 4 s of the walk stream through every kernel",
     )
-    args = parser.parse_args()
-    model = load_advised(parser, args.checkpoint, None)
+    return parser
+
+
+def main() -> int:
+    cli = parser()
+    args = cli.parse_args()
     try:
         kernels = [kernel_spec(item) for item in args.kernels.split(",")]
     except ValueError as err:
-        parser.error(f"--kernels: {err}")
+        cli.error(f"--kernels: {err}")
+    try:
+        model = load_advised(args.checkpoint, None)
+        samplers = [
+            RollingSampler(model, args.frames_per_step, smoothing=w, smoothing_cutoff=cutoff)
+            for _, w, cutoff in kernels
+        ]
+    except ValueError as err:
+        cli.error(str(err))
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     fps = model.config.fps
-    corpus = load_corpus(args.data, fps=fps, progress=False)
-    real = [  # (action, features, unfiltered joint speed) of every real locomotion clip
-        (action, f.double(), clip_speed(f.double(), corpus.skeleton, fps))
-        for clip, f in zip(corpus.clips, corpus.features, strict=True)
-        if (action := clip.labels.get(ACTION_KEY, "")) in actions and f.shape[0] >= 60
-    ]
-    walk = statistics.median(speed for action, _, speed in real if action == "walk")
+    real = RealClips.of(load_corpus(args.data, fps=fps, progress=False), actions)
     frames = round(args.seconds * fps)
+    kernel_rows: dict[str, object] = {}
     report: dict[str, object] = {
         "checkpoint": args.checkpoint or "bundled default",
         "step": model.step,
         "sampling": model.advice.to_dict(),
-        "real_clips": len(real),
-        "real_walk_speed_median": round(walk, 4),
-        "kernels": {},
+        "real_clips": len(real.clips),
+        "real_walk_speed_median": round(real.walk_median(), 4),
+        "kernels": kernel_rows,
     }
     walks: dict[str, Motion] = {}  # legend label -> the walk stream, for --trace
-    for name, w, cutoff in kernels:
-        sampler = RollingSampler(model, args.frames_per_step, smoothing=w, smoothing_cutoff=cutoff)
-        kernel = sampler.kernel.cpu()
-        ratios = [
-            clip_speed(filtered(feats, kernel), corpus.skeleton, fps) / base
-            for _, feats, base in real
-        ]
-        streams = [
-            sampler.start(args.seed + i, labels=ids(model, a)) for i, a in enumerate(actions)
-        ]
-        motions = run_streams(model, sampler, streams, frames, f"smoothing {name}")
-        generated = {
-            a: {
-                "jerk_mean": round(float(jerk(m).mean()), 1),
-                "speed_vs_walk": round(float(root_relative_speed(m).mean()) / walk, 3),
-            }
-            for a, m in zip(actions, motions, strict=True)
-        }
-        row = {
-            "real_speed_ratio_median": round(statistics.median(ratios), 4),
-            "real_speed_ratio_min": round(min(ratios), 4),
-            "generated": generated,
-        }
-        report["kernels"][name] = row  # type: ignore[index]
-        print(f"{name}: {json.dumps(row)}", file=sys.stderr)
+    for (name, w, cutoff), sampler in zip(kernels, samplers, strict=True):
+        run = kernel_run(sampler, real, actions, frames, args.seed, f"smoothing {name}")
+        kernel_rows[name] = run.row
+        print(f"{name}: {json.dumps(run.row)}", file=sys.stderr)
         if args.trace:
-            walks[kernel_label(w, cutoff)] = motions[actions.index("walk")]
+            walks[kernel_label(w, cutoff)] = run.motions[actions.index("walk")]
     report["command"] = "python -m bench.smoothing " + " ".join(sys.argv[1:])
     write_json(report, args.json)
     if args.trace:

@@ -12,27 +12,25 @@ A frozen character reads near 0 on both ratios, however smoothly its root glides
 
 With `--foot-lock` each minute also reports `foot_skate_ratio_locked`, the skating of the same
 frames after the foot lock (tedi_core/sampling/footlock.py), and the filmstrips show the
-locked motion.
+locked motion. The figures are tedi_core/evaluation/stability.py's.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 from pathlib import Path
 
-import torch
 from tqdm import tqdm
 
 from tedi_core.data.bvh import read_bvh
 from tedi_core.data.dataset import load_corpus
-from tedi_core.data.features import decode_motion
+from tedi_core.data.motion import Motion
 from tedi_core.data.primer import primer_from_bvh
-from tedi_core.evaluation.metrics import foot_skate, root_relative_speed, window_variance
 from tedi_core.evaluation.output import write_json
 from tedi_core.evaluation.render import filmstrip
+from tedi_core.evaluation.stability import minute_rows, stability_reference
 from tedi_core.model.checkpoint import load_model
 from tedi_core.sampling.footlock import FootLockConfig
 from tedi_core.sampling.generate import decode_generated, generate_features
@@ -45,24 +43,7 @@ PRIMERS = {  # kind -> file name in the Bandai Namco set
 }
 
 
-def real_reference(data: str, fps: float) -> dict[str, float]:
-    corpus = load_corpus(data, fps=fps, progress=False)
-    speeds, variances, skates = [], [], []
-    for feats in corpus.features:
-        if feats.shape[0] < 60:
-            continue
-        motion = decode_motion(feats.double(), corpus.skeleton, fps)
-        speeds.append(float(root_relative_speed(motion).mean()))
-        variances.append(float(window_variance(motion).mean()))
-        skates.append(foot_skate(motion))
-    return {
-        "joint_speed": statistics.median(speeds),
-        "window_variance": statistics.median(variances),
-        "foot_skate": statistics.median(skates),
-    }
-
-
-def main() -> int:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint")
     parser.add_argument("--data", required=True)
@@ -84,13 +65,19 @@ def main() -> int:
         help="also report foot skate after the foot lock (tedi_core/sampling/footlock.py) and "
         "draw the filmstrips of the locked motion",
     )
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> int:
+    cli = parser()
+    args = cli.parse_args()
     model = load_model(args.checkpoint)
     fps = model.config.fps
-    ref = real_reference(args.data, fps)
+    if args.frames < round(60 * fps):
+        cli.error(f"--frames must be at least a minute, {round(60 * fps)} frames")
+    ref = stability_reference(load_corpus(args.data, fps=fps, progress=False))
     files = {p.name: p for p in Path(args.data).rglob("*.bvh")}
     runs: dict[str, object] = {}
-    minute = round(60 * fps)
     for kind, name in [*PRIMERS.items(), ("cold start", None)]:
         primer = primer_from_bvh(read_bvh(files[name]), model.skeleton, fps) if name else None
         with tqdm(total=args.frames, desc=kind, unit="frame", file=sys.stderr) as bar:
@@ -107,51 +94,11 @@ def main() -> int:
         locked = (
             decode_generated(model, feats, primer, FootLockConfig()) if args.foot_lock else None
         )
-        rows = []
-        for start in range(0, motion.num_frames - minute + 1, minute):
-            part = motion.slice(start, start + minute)
-            rows.append(
-                {
-                    "minute": start // minute + 1,
-                    "joint_speed_ratio": round(
-                        float(root_relative_speed(part).mean()) / ref["joint_speed"], 3
-                    ),
-                    "window_variance_ratio": round(
-                        float(window_variance(part).mean()) / ref["window_variance"], 3
-                    ),
-                    "foot_skate_ratio": round(foot_skate(part) / ref["foot_skate"], 2),
-                    **(
-                        {}
-                        if locked is None
-                        else {
-                            "foot_skate_ratio_locked": round(
-                                foot_skate(locked.slice(start, start + minute)) / ref["foot_skate"],
-                                2,
-                            )
-                        }
-                    ),
-                    "finite": bool(torch.isfinite(part.root_positions).all()),
-                    "root_height": [
-                        round(float(part.root_positions[:, 1].min()), 1),
-                        round(float(part.root_positions[:, 1].max()), 1),
-                    ],
-                }
-            )
+        rows = minute_rows(motion, ref, locked)
         runs[kind] = rows
         print(kind, json.dumps(rows[-1]), file=sys.stderr)
         if args.filmstrips:
-            out = Path(args.filmstrips)
-            out.mkdir(parents=True, exist_ok=True)
-            slug = kind.split(" ")[0]
-            shown = motion if locked is None else locked
-            filmstrip(
-                shown.slice(max(0, shown.num_frames - 240), shown.num_frames),
-                out / f"filmstrip-{slug}.png",
-                panels=12,
-                rows=1,
-                title=f"{kind}: last 8 s of {args.frames / fps / 60:.1f} min, seed {args.seed}"
-                + (", foot lock" if locked is not None else ""),
-            )
+            draw_filmstrip(motion if locked is None else locked, kind, args, Path(args.filmstrips))
     sampling = {"temperature": args.temperature, **model.advice.to_dict()}
     if args.temperature is not None:
         sampling["temperature"] = args.temperature
@@ -167,6 +114,20 @@ def main() -> int:
     }
     write_json(report, args.json)
     return 0
+
+
+def draw_filmstrip(shown: Motion, kind: str, args: argparse.Namespace, out: Path) -> None:
+    """filmstrip-<kind>.png: the last 8 s of one run."""
+    out.mkdir(parents=True, exist_ok=True)
+    slug = kind.split(" ")[0]
+    filmstrip(
+        shown.slice(max(0, shown.num_frames - 240), shown.num_frames),
+        out / f"filmstrip-{slug}.png",
+        panels=12,
+        rows=1,
+        title=f"{kind}: last 8 s of {args.frames / shown.fps / 60:.1f} min, seed {args.seed}"
+        + (", foot lock" if args.foot_lock else ""),
+    )
 
 
 if __name__ == "__main__":

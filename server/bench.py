@@ -10,8 +10,9 @@ Phases, in one run:
    b. fast: N new sessions read `pace=fast` for a few seconds: the engine's frames/s through
       the whole server (decode, encode, WebSocket);
    overhead = 1 - sum(fast) / sum(raw). The rounds alternate the two so that the machine's own
-   drift (this shared 2-core VM's speed varies by 20-30 % from minute to minute) falls on both
-   alike; `overhead_rounds` gives each round's ratio, their spread is the figure's noise.
+   drift in speed from minute to minute (a shared machine's can be large: bench/README.md)
+   falls on both alike; `overhead_rounds` gives each round's ratio, their spread is the
+   figure's noise.
 Memory: the server's resident set (RSS) when it is up and idle, and its peak while the N
 realtime sessions stream; their difference over N is what a session costs (an upper bound:
 the first session also pays the engine's one-off buffers, so two runs at different N give the
@@ -43,7 +44,7 @@ from tedi_server.settings import Settings
 
 ROUNDS = 5  # raw / fast alternations behind the overhead figure
 
-TARGETS = {  # at 8 sessions on the 2-core CPU (issue 5)
+TARGETS = {  # bounds of report["targets"] (bench/README.md, `targets`)
     "gap_ms_p99": 50.0,
     "first_frame_ms_p50": 200.0,
     "overhead_ratio": 0.10,
@@ -154,8 +155,8 @@ async def _phase(
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
     # Every client's HTTP client is made before any clock starts: making one costs this
-    # process about 25 ms of CPU (an SSL context, even for http), and made inside the clients
-    # they would run one after another and count the others' against the server's first frame.
+    # process noticeable CPU (an SSL context, even for http), and made inside the clients they
+    # would run one after another and count the others' against the server's first frame.
     clients = [httpx.AsyncClient(base_url=url, timeout=30) for _ in range(sessions)]
     await asyncio.gather(
         *(

@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         port=settings.port,
         log_level=args.log_level,
         ws="websockets-sansio",
-        # frames are float32 and deflate to 97 % of their size, for 76 us of server CPU each
-        # (and as much again in the client): not negotiated, as the Python client never asks
+        # not negotiated: float32 frames barely deflate, for CPU on both sides
+        # (docs/protocol.md, "The WebSocket stream"), and the Python client never asks for it
         ws_per_message_deflate=False,
         access_log=args.access_log,
     )

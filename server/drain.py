@@ -4,9 +4,9 @@
     POST /admin/sessions  {"id", "token", "snapshot"}  on the replica that takes a session
 
 Both need `X-Admin-Key: TEDI_ADMIN_KEY` (the same key on every replica); without the setting
-they answer 404. Draining first stops this replica taking new sessions (POST /sessions and
-GET /healthz answer 503, so a load balancer sends creations elsewhere), then moves its sessions
-one at a time:
+they answer 404 (routes/admin.py). Draining first stops this replica taking new sessions (POST
+/sessions and GET /healthz answer 503, so a load balancer sends creations elsewhere), then moves
+its sessions one at a time:
 
 1. under the engine lock the session leaves the engine (nothing more is generated for it here)
    and is snapshotted with its recent frames (snapshot.py, `history=True`);
@@ -22,26 +22,18 @@ balancer tries the next replica, which has it with the frames from `resume + 1` 
 
 from __future__ import annotations
 
-import hmac
 import logging
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING
 
 import httpx
-from fastapi import Depends, FastAPI, Header, Request
 
-from tedi_server import errors, snapshot
+from tedi_server import snapshot
 from tedi_server.errors import ApiError
-from tedi_server.schemas import (
-    AdoptSession,
-    DrainReport,
-    DrainRequest,
-    MoveFailure,
-    SessionCreated,
-)
+from tedi_server.schemas import AdoptSession, DrainReport, MoveFailure, SessionCreated
 from tedi_server.session import Session
 
 if TYPE_CHECKING:
-    from tedi_server.app import ServerState
+    from tedi_server.state import ServerState
 
 log = logging.getLogger("tedi_server.drain")
 MOVE_TIMEOUT_S = 30.0  # one adoption: a snapshot with its history is a few hundred kB
@@ -51,53 +43,17 @@ class MoveError(Exception):
     """The target did not take the session (it stays on this replica)."""
 
 
-def check_admin_key(
-    request: Request,
-    x_admin_key: Annotated[str | None, Header(description="TEDI_ADMIN_KEY")] = None,
-) -> None:
-    expected = request.app.state.tedi.settings.admin_key
-    if expected is None:
-        raise ApiError(404, "admin routes are off on this server (TEDI_ADMIN_KEY is unset)")
-    if x_admin_key is None:
-        raise ApiError(401, "admin routes need the X-Admin-Key header")
-    if not hmac.compare_digest(x_admin_key.encode(), expected.encode()):
-        raise ApiError(403, "wrong admin key")
-
-
-def routes(app: FastAPI, state: ServerState) -> None:
-    admin = [Depends(check_admin_key)]
-    refused = errors.responses(401, 403, 404, 422)  # 404: the admin routes are off
-
-    @app.post(
-        "/admin/drain",
-        response_model=DrainReport,
-        dependencies=admin,
-        tags=["admin"],
-        responses=refused,
-    )
-    async def drain_route(body: DrainRequest) -> DrainReport:
-        """Stop taking sessions and move every live one to `to` (docs/deploy.md)."""
-        return await drain(state, body.to)
-
-    @app.post(
-        "/admin/sessions",
-        status_code=201,
-        response_model=SessionCreated,
-        dependencies=admin,
-        tags=["admin"],
-        responses={**refused, **errors.responses(409, 429, 503)},
-    )
-    async def adopt(body: AdoptSession) -> SessionCreated:
-        """Continue a session moved from another replica, under its own id and token."""
-        if state.draining:
-            raise ApiError(503, "this replica is draining: it takes no sessions")
-        if body.id in state.engine.sessions:
-            raise ApiError(409, f"session {body.id} is live here already")
-        state.check_capacity()
-        session = state.restore(body.snapshot, body.id)
-        session.token = body.token
-        state.moved.discard(body.id)  # a session may come back to a replica it left
-        return state.add(session)
+def adopt(state: ServerState, body: AdoptSession) -> SessionCreated:
+    """The target's half of a move: continue a session under its own id and token."""
+    if state.draining:
+        raise ApiError(503, "this replica is draining: it takes no sessions")
+    if body.id in state.engine.sessions:
+        raise ApiError(409, f"session {body.id} is live here already")
+    state.check_capacity()
+    session = state.restore(body.snapshot, body.id)
+    session.token = body.token
+    state.moved.discard(body.id)  # a session may come back to a replica it left
+    return state.add(session)
 
 
 async def drain(state: ServerState, target: str) -> DrainReport:

@@ -10,35 +10,32 @@ worker thread: the event loop never waits for it).
 
 Decoding overlaps stepping. The popped frames of a batch are decoded (features to rotations,
 positions, the foot lock) by one decoder thread while the engine thread runs the next forward
-pass: the network's kernels release the GIL, so on two cores the decoding is nearly free
-(before, it was 8% of the engine thread's time with 8 sessions). One batch is in flight at a
-time, in order; `Session.in_flight` counts its frames, so the lookahead is not overrun, and
-`locked` waits for it first, so a request always sees a session's frames and stream agree.
+pass: the network's kernels release the GIL, so on two cores the decoding costs the engine
+little. One batch is in flight at a time, in order; `Session.in_flight` counts its frames, so
+the lookahead is not overrun, and `locked` waits for it first, so a request always sees a
+session's frames and stream agree.
 
 Tracing (TEDI_TRACE, on by default). Between two kernels of an eager forward pass the engine
 thread runs Python and needs the GIL back; whenever the decoder thread or the event loop holds
-it then, the engine waits (up to the 5 ms switch interval). So the samplers run the network as
-a TorchScript trace (tedi_core/model/traced.py), which holds no GIL for the whole pass.
-Measured with
-`tedi-bench server` on the 2-core CPU, 8 sessions, bfloat16: overhead 3-10 % traced (three
-runs) against 12.5 % eager at s = 1, and 5.8 % against 17.3 % at s = 2 (each the mean of five
-alternating rounds; README). `start` makes the trace (`prepare`, 0.3 s for the default
-model) before the server takes its first request.
+it then, the engine waits (up to the interpreter's switch interval). So the samplers run the
+network as a TorchScript trace (tedi_core/model/traced.py), which holds no GIL for the whole
+pass. `start` makes the trace (`prepare`) before the server takes its first request.
 
 Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
-of new sessions shares those passes with every other session: on the 2-core CPU eight sessions
-created at once waited 300-500 ms for their first frame. So when it has nothing else to do the
-engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase, each
-from a fresh random seed, and a session created with no seed or primer takes one (`take_warm`,
-which puts its labels on at once): its first frame is one step away. The pool is refilled only
-while no new session is starting (`Session.starting`: its first client is on the way, or its
-lookahead is still filling; `STARTING_S` at most): in a burst of creations a refill pass would
-run ahead of the new sessions' first steps (it cost a lone session 30 ms), and right after
-them it would compete with their lookahead's filling (no difference measured there: the p99 gap
-of 8 guided sessions varied from 36 to 86 ms between runs of the same code).
+of new sessions shares those passes with every other session. So when it has nothing else to do
+the engine keeps `warm_pool` streams of each frames-per-step already warmed to the staircase,
+each from a fresh random seed, and a session created with no seed or primer takes one
+(`take_warm`, which puts its labels on at once): its first frame is one step away. The pool is
+refilled only while no new session is starting (`Session.starting`: its first client is on the
+way, or its lookahead is still filling; `STARTING_S` at most): in a burst of creations a refill
+pass would run ahead of the new sessions' first steps.
 A pooled stream is the stream a session created with its seed would have, up to float rounding
 (the pool warms streams in batches, and the CPU kernels may round a batch differently from a
 single stream), so the seed a session reports still reproduces its (unlabelled) motion.
+
+Isolation. A batched step that raises puts every stream back as it was (Stream.copy and
+restore) and steps each alone, so one failing stream costs the others one retry. The measured
+overheads of decoding, tracing and the pool are in docs/reliability.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """JSON errors: every failure answers {"error": code, "message": text, ...details}.
 
-Status codes (DESIGN.md section 6): 401 no token, 403 wrong token or API key, 404 unknown
+Status codes (docs/protocol.md section 3): 401 no token, 403 wrong token or API key, 404 unknown
 session, guide or clip, 409 a guide, trajectory or label change too late or overlapping (with
 the earliest frame that can be honoured) or labels for a model without any, 413 too large, 422
 malformed input, 429 at capacity. `responses` declares them in the OpenAPI schema, so that the

@@ -3,7 +3,7 @@
 Every problem becomes an ApiError with the contract's status: 404 unknown clip, 413 longer
 than the limit, 422 malformed, of another skeleton, or not finite. The frame limit is checked
 on the length a clip will have at the model's fps before it is resampled: a two-frame clip at
-0.001 fps would otherwise become 60,000 frames in memory (the upload's "zip bomb").
+0.001 fps would otherwise become 30,001 frames at 30 fps in memory (the upload's "zip bomb").
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from typing import Literal
 from torch import Tensor
 
 from tedi_core.sampling.footlock import FootLock
-from tedi_core.sampling.inpainting import Controller
+from tedi_core.sampling.inpainting import Controller, Guide, Trajectory
 from tedi_core.sampling.sampler import Stream
 from tedi_server.frames import Frame
 
@@ -185,6 +185,56 @@ class Session:
         return [
             g for g in self.guides.values() if g.state(self.next_seq) in ("scheduled", "playing")
         ]
+
+    def schedule_guide(
+        self, features: Tensor, start: int, name: str, turn: bool, heading: float
+    ) -> GuideRecord:
+        """Under the lock: play `features` (F, C) from seq `start`. Raises ScheduleError."""
+        frame = self.stream_frame(start)
+        guide = Guide(features, frame, turn=turn, heading=heading if turn else 0.0)
+        self.controller.schedule_guide(guide)
+        stop = start + int(features.shape[0])
+        record = GuideRecord(next(self.guide_ids), name, start, stop, turn, heading)
+        self.guides[record.id] = record
+        return record
+
+    def cancel_guide(self, record: GuideRecord) -> None:
+        """Under the lock: unschedule a guide. Raises ScheduleError once it has started, and
+        KeyError when the controller no longer holds it."""
+        self.controller.cancel_guide(self.stream_frame(record.start))
+        record.cancelled = True
+
+    def set_trajectory(self, start: int, xz: Tensor, height: Tensor | None) -> None:
+        """Under the lock: the root path from seq `start`, xz (F, 2) and height (F,) or None.
+        Raises ScheduleError."""
+        self.controller.set_trajectory(Trajectory(self.stream_frame(start), xz, height))
+        self.trajectory = (start, start + int(xz.shape[0]))
+
+    def cancel_pending(self) -> int:
+        """Under the lock: cancel every guide scheduled or playing; how many there were."""
+        pending = self.pending_guides()
+        for g in pending:
+            g.cancelled = True
+        return len(pending)
+
+    def restart(
+        self, stream: Stream, controller: Controller, primer_name: str, foot_lock: FootLock | None
+    ) -> None:
+        """Under the lock: continue with a new stream (a new primer) from the next unused seq;
+        the schedule's guides and trajectory belong to the old one."""
+        self.stream, self.controller = stream, controller
+        self.offset = self.next_seq
+        self.origin = controller.origin.clone()
+        self.primer_name = primer_name
+        self.trajectory = None
+        self.foot_lock = foot_lock
+
+    def in_seq(self, message: str) -> str:
+        """A controller's message speaks stream frames; sessions speak seq (equal until a new
+        primer)."""
+        if self.offset == 0:
+            return message
+        return f"{message} (stream frames; add {self.offset} for session seq)"
 
     def lookahead(self) -> int:
         """Frames generated and not yet sent to the leading client."""

@@ -62,9 +62,9 @@ class Settings(BaseSettings):
     )
     precision: Literal["float32", "bfloat16"] = Field(
         "float32",
-        description="the network's arithmetic: bfloat16 steps batches of 8 about 1.5x faster on "
-        "a CPU with bf16 units (and about 19x slower on one without, AVX2 only: `tedi-bench "
-        "sampler` tells), but streams are no longer bit-identical across batches",
+        description="the network's arithmetic: bfloat16 is faster only on a CPU with bf16 "
+        "units and far slower on one without (`tedi-bench sampler` tells; README), and its "
+        "streams are no longer bit-identical across batches",
     )
     trace: bool = Field(
         True,

@@ -3,7 +3,7 @@
 The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
 pins, the labels of the buffer's frames, the label plan and the guidance scale), its schedule
 (guides, trajectory path, origin), its foot lock's state (None where it has none; the restoring
-server builds the lock, app.py) and the session's counters, so a session made from it emits the
+server builds the lock, state.py) and the session's counters, so a session made from it emits the
 frames the original would have emitted next, bit for bit, on any server running the same model
 (checked by the model's step and data fingerprint). Frames already emitted are not part of it
 (a client resumes from `next_seq`) unless it is taken with `history=True`: then it also holds

@@ -25,7 +25,7 @@ from tedi_server.frames import WireFormat, encode
 from tedi_server.session import Session
 
 if TYPE_CHECKING:
-    from tedi_server.app import ServerState
+    from tedi_server.state import ServerState
 
 CLOSE_GOING_AWAY = 1001  # the session was deleted or expired (uvicorn sends 1012 at shutdown)
 CLOSE_ENGINE_FAILURE = 1011  # the engine failed on this session (Session.error) and closed it

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import torch
 
-
-def shared_data_dir() -> Path:
-    env = os.environ.get("TEDI_SHARED_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+from tests.helpers.paths import shared_data_dir
 
 
 def _need(path: Path) -> Path:

@@ -41,7 +41,8 @@ def bench_sampler(
 ) -> list[SamplerBenchRow]:
     """Seconds per step of `streams` streams; `labels` (2,) ids and `guidance` as in
     RollingSampler.start (a conditioned model's streams at w != 1 cost two network rows);
-    `traced` runs the network as a TorchScript trace, as the server does (traced.py)."""
+    `traced` runs the network as a TorchScript trace, as the server does
+    (tedi_core/model/traced.py)."""
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []

@@ -1,9 +1,10 @@
 """`tedi-generate`: write a generated motion to BVH or NPZ, from a primer or from a cold start.
 
 Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) steer the stream
-(guidance.py); with a conditioned model `--action`, `--style` and `--switch N:ACTION[:STYLE]`
-choose its labels (sampler.py, "Labels") and `--guidance` the classifier-free guidance scale.
-Planted feet are held by the foot lock (footlock.py) unless `--no-foot-lock`.
+(tedi_core/sampling/inpainting.py); with a conditioned model `--action`, `--style` and
+`--switch N:ACTION[:STYLE]` choose its labels (tedi_core/sampling/sampler.py, "Labels") and
+`--guidance` the classifier-free guidance scale. Planted feet are held by the foot lock
+(tedi_core/sampling/footlock.py) unless `--no-foot-lock`.
 A `.npz` output holds `features` (N, C) raw, as generated, `root_positions` (N, 3),
 `rotations_quat` (N, J, 4) local rotations as w, x, y, z (after the foot lock), `fps` and
 `joint_names` (J,).

@@ -1,6 +1,6 @@
 """Training windows that run from the end of one clip into the start of another.
 
-Short clips that start and end standing (the Bandai Namco set: median 5.4 s) never show the
+Short clips that start and end standing (as in the bundled model's data) never show the
 network what comes after an action ends: no window reaches past a clip's last frame, so "stand
 still" is only ever followed by more standing or by the clip's end, and a rolling buffer that
 reaches a still pose stays there. A chained window is the tail of clip A followed by the head
@@ -19,16 +19,16 @@ from torch import Tensor
 
 from tedi_core.data.augment import turn
 from tedi_core.data.features import FeatureLayout, decode_motion
+from tedi_core.data.motion import root_relative_speed
 from tedi_core.data.rotations import sixd_to_matrix
 from tedi_core.data.skeleton import Skeleton
-from tedi_core.evaluation.metrics import root_relative_speed
 
 SMOOTH_FRAMES = 15  # speed is averaged over this many frames before it is called still
 
 
 def smoothed_speed(clip: Tensor, skeleton: Skeleton, fps: float) -> Tensor:
-    """(N,) the body's mean root-relative joint speed per frame (tedi_core.evaluation.metrics),
-    sizes/s, averaged over SMOOTH_FRAMES (frame i takes the speed between frames i - 1 and i)."""
+    """(N,) the body's mean root-relative joint speed per frame (root_relative_speed), sizes/s,
+    averaged over SMOOTH_FRAMES (frame i takes the speed between frames i - 1 and i)."""
     if clip.shape[0] < 2:
         return torch.zeros(clip.shape[0])
     per_frame = root_relative_speed(decode_motion(clip.double(), skeleton, fps)).float()

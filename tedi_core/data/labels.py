@@ -3,9 +3,10 @@
 A conditioned model takes, for every buffer frame, an action id and a style id (labels (B, 2,
 K), row 0 the action, row 1 the style). Id 0 is the null label, "no label": training drops
 labels to it at random (label dropout, TrainConfig.label_dropout), so the same weights run
-unconditioned, and classifier-free guidance contrasts the two (sampler.py). Names come from the
-data: a clip's "content" label (walk, run, bow, ...) is its action, its "style" label (tired,
-happy, ...) its style (dataset.read_labels reads them from MANIFEST.csv or the clips' .json).
+unconditioned, and classifier-free guidance contrasts the two (tedi_core/sampling/sampler.py).
+Names come from the data: a clip's "content" label (walk, run, bow, ...) is its action, its
+"style" label (tired, happy, ...) its style (dataset.read_labels reads them from MANIFEST.csv
+or the clips' .json).
 
 Mirroring a clip left/right turns "wave-left-hand" into "wave-right-hand": `mirror_ids` maps
 every id to the id of its mirrored name (itself where the mirrored name is not known), so that

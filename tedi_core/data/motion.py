@@ -136,6 +136,17 @@ class Motion:
         )
 
 
+def root_relative_speed(motion: Motion) -> Tensor:
+    """(N-1,) mean speed of the body joints relative to the root, sizes per second.
+
+    Zero for a character that only glides or stands still: the paper's collapse shows here.
+    """
+    skel = motion.skeleton
+    pos = motion.global_positions()[:, skel.body_joints()]  # (N, J', 3)
+    rel = pos - motion.root_positions[:, None, :]
+    return (rel[1:] - rel[:-1]).norm(dim=-1).mean(dim=-1) * motion.fps / skel.size()
+
+
 def snap_fps(fps: float) -> float:
     """The frame rate a printed frame time stands for: 1/0.008333 is 120 fps, not 120.0048."""
     nearest = round(fps)

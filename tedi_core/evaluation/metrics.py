@@ -10,18 +10,9 @@ import torch
 from torch import Tensor
 
 from tedi_core.data.contacts import ContactThresholds
-from tedi_core.data.motion import Motion
+from tedi_core.data.motion import Motion, root_relative_speed
 
-
-def root_relative_speed(motion: Motion) -> Tensor:
-    """(N-1,) mean speed of the body joints relative to the root, sizes per second.
-
-    Zero for a character that only glides or stands still: the paper's collapse shows here.
-    """
-    skel = motion.skeleton
-    pos = motion.global_positions()[:, skel.body_joints()]  # (N, J', 3)
-    rel = pos - motion.root_positions[:, None, :]
-    return (rel[1:] - rel[:-1]).norm(dim=-1).mean(dim=-1) * motion.fps / skel.size()
+__all__ = ["foot_skate", "jerk", "root_relative_speed", "summary", "window_variance"]
 
 
 def jerk(motion: Motion) -> Tensor:
@@ -59,9 +50,9 @@ def foot_skate(motion: Motion, thresholds: ContactThresholds | None = None) -> f
     """Skating ratio: the fraction of on-ground foot frames where the foot slides.
 
     A foot joint (heel or toe) is on the ground on a frame when it is within SKATE_HEIGHT
-    sizes of its resting height (contacts.py's robust low percentile) on that frame and the
-    next; it slides when its horizontal speed exceeds SKATE_SPEED sizes per second. Real
-    capture sets the reference (lower is better).
+    sizes of its resting height (the robust low percentile of tedi_core/data/contacts.py) on
+    that frame and the next; it slides when its horizontal speed exceeds SKATE_SPEED sizes per
+    second. Real capture sets the reference (lower is better).
     """
     th = thresholds or ContactThresholds()
     skel = motion.skeleton

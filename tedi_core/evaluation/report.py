@@ -33,7 +33,7 @@ from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
 from tedi_core.evaluation.plots import collapse_plot, seam_plot
 from tedi_core.evaluation.render import filmstrip
 from tedi_core.model.checkpoint import TediModel, load_model
-from tedi_core.sampling.generate import decode_generated, generate_motion
+from tedi_core.sampling.generate import decode_generated, emitted_features, generate_motion
 from tedi_core.sampling.inpainting import Guide, Trajectory
 from tedi_core.sampling.sampler import RollingSampler
 
@@ -185,15 +185,7 @@ def _rolling(
         model, method.frames_per_step, temperature=method.temperature, smoothing=method.smoothing
     )
     streams = [sampler.start(seed, primer.features) for seed in range(seeds)]
-    out: list[torch.Tensor] = []
-    emitted = 0
-    while emitted < frames:
-        steps = sampler.step(streams)
-        if steps[0].emitted:
-            out.append(torch.stack([s.frames for s in steps]))  # (B, s, C)
-            emitted += steps[0].frames.shape[0]
-            update(steps[0].frames.shape[0] * seeds)
-    return model.normalizer.denormalize(torch.cat(out, dim=1)[:, :frames])
+    return torch.stack(emitted_features(sampler, streams, frames, update))
 
 
 def _divergence(motions: Sequence[Motion], ref: scores.Reference, fps: float) -> dict[str, float]:

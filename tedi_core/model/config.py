@@ -3,14 +3,14 @@
 A config file is TOML with up to three tables, each optional, each field optional:
 
     [model]   window = 96, fps = 30.0, frames_per_step = [1, 2, 4]
-    [unet]    width = 64, multipliers = [1, 2, 4], ...   (see unet.UnetConfig)
+    [unet]    width = 64, multipliers = [1, 2, 4], ...   (see UnetConfig, unet.py)
     [train]   batch_size = 32, steps = 20000, ...        (see TrainConfig)
 
 The unet's `channels` and `num_levels` are not set by hand: they follow from the data's feature
 layout and the window (T = K, the paper's entanglement of diffusion time and motion time).
 Likewise `[model] conditioned = true` asks for action and style conditioning, and the names
 (ModelConfig.vocabulary, and the unet's num_actions and num_styles) come from the training
-clips' labels (labels.py).
+clips' labels (tedi_core/data/labels.py).
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ class TrainConfig:
     label_lr_scale: float = 1.0  # label tables learn at this multiple of lr (no weight decay)
     chain_blend: int = 8  # frames over which a chained window eases from one pose to the next
     still_speed: float = 0.07  # sizes/s of mean root-relative joint speed: slower is "still"
-    trim_still: bool = False  # trim the still ends of training clips (see chaining.py)
+    trim_still: bool = False  # trim the still ends of training clips (tedi_core/data/chaining.py)
     trim_keep: int = 10  # frames of a still end that trimming keeps
     still_weight: float = 1.0  # sampling weight of a still window (a moving one weighs 1)
     stride: int = 4  # frames between training windows cut from a clip

@@ -11,10 +11,9 @@ With "skip" a nearly clean frame is passed through and the network only adds a c
 the frame popped at level 0 is as sharp as the buffer holds it, while noisier frames get the
 paper's plain x0 prediction. The power p (ModelConfig.skip_power, 100 by default) decides
 where the skip fades out: the input noise it lets through, abar**p * sqrt(1 - abar), peaks at
-4% (level 3 of 96) for p = 100. Measured here (Bandai Namco, width 64, 300 steps): level-0
-error 0.035 with a skip against 0.36 with "x0". With p = 1 (a plain abar skip) an
-undertrained network passes up to 38% of the input noise at mid levels straight into its x0
-estimate, and the rolling output jittered at 3.6x the real frame-to-frame joint speed.
+4% (level 3 of 96) for p = 100. With p = 1 (a plain abar skip) it reaches 38% at mid levels
+(abar = 2/3), noise an undertrained network passes straight into its x0 estimate: the rolling
+output jitters (docs/model-card.md, "What was tried").
 
 "v" is the v-prediction parametrisation (F learns -v, v = sqrt(abar) noise - sqrt(1-abar) x0),
 written as an x0 estimate: c_skip = sqrt(abar) is the best linear guess of a unit-variance x0
@@ -92,5 +91,5 @@ class Denoiser:
             skip_xz = c_skip * x[:, :2]
         if self.heading is None:
             return x0
-        world = self.heading.to_world(out[:, :2], x0)  # root_xz is channels 0-1 (features.py)
+        world = self.heading.to_world(out[:, :2], x0)  # FeatureLayout.root_xz: channels 0-1
         return torch.cat([world if skip_xz is None else skip_xz + world, x0[:, 2:]], dim=1)

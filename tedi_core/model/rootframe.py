@@ -1,10 +1,11 @@
 """The network's root displacement in the body's heading frame (ModelConfig.root_frame).
 
-The features keep the paper's root displacement in world xz (features.py): guides, trajectory
-control and every consumer read it that way. But under random turning (augment.turn) a world
-displacement points anywhere, its mean is zero, and an x0 estimate that is unsure of the
-direction (an L1 loss on each axis) shrinks it towards zero: the shipped world-frame model's
-root moves at 0.08-0.21 of the real ground speed while its joints walk and run (model card).
+The features keep the paper's root displacement in world xz (tedi_core/data/features.py):
+guides, trajectory control and every consumer read it that way. But under random turning
+(tedi_core.data.augment.turn) a world displacement points anywhere, its mean is zero, and an x0
+estimate that is unsure of the direction (an L1 loss on each axis) shrinks it towards zero: a
+world-frame model's root covers a small fraction of the real ground speed while its joints walk
+and run (docs/model-card.md, "the root displacement in the heading frame").
 
 With `root_frame = "heading"` the network's two root-displacement outputs are read in the frame
 of the body's own heading instead (forward/sideways, as the body faces in the x0 estimate of
@@ -13,9 +14,9 @@ forward is then one sign on one axis, whatever the direction. Only what the netw
 means changes: the features, the noise, inpainting and losses stay in world axes.
 
 The heading is the horizontal part of the root joint's world rotation's x column (as in
-chaining.py), taken from the x0 estimate's own rotations, without gradient (the displacement
-loss trains the displacement outputs, not the rotations). The turn is made in raw units
-(denormalised by the channels' std), so it is a true rotation whatever the two stds are.
+tedi_core/data/chaining.py), taken from the x0 estimate's own rotations, without gradient (the
+displacement loss trains the displacement outputs, not the rotations). The turn is made in raw
+units (denormalised by the channels' std), so it is a true rotation whatever the two stds are.
 """
 
 from __future__ import annotations

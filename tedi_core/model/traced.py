@@ -1,23 +1,21 @@
 """The network as a TorchScript trace, for serving: the same x0, with the GIL released throughout.
 
-An eager forward pass is some 60 small kernels, and between two of them the Python interpreter
+An eager forward pass is many small kernels, and between two of them the Python interpreter
 runs the module code, holding the GIL. In a server, other threads want the GIL too (the event
 loop encoding and sending frames, the decoder thread): each time one of them holds it when a
-kernel ends, the engine thread waits, up to the interpreter's 5 ms switch interval. Measured on
-the 2-core CPU with the default model, 8 streams in bfloat16, one forward pass: 25 ms alone,
-40 ms (1.56x) beside a thread that runs Python 20 % of the time, 1.3 s (48x) beside one that
-runs Python all the time. A traced network runs its whole graph in C++ with the GIL released:
-27 ms (1.06x) and 38 ms (1.05x) in the same two cases, and alone it is as fast as the eager one.
+kernel ends, the engine thread waits, up to the interpreter's switch interval
+(`sys.getswitchinterval()`). A traced network runs its whole graph in C++ with the GIL released,
+so busy threads beside it barely slow it down, and alone it is as fast as the eager one
+(figures: docs/reliability.md, "Threads").
 
 Only the inference path with a cached `LevelConditioning` is traced (the sampler's steady and
 guided steps); anything else (levels, labels, gradients) runs the eager network. The trace
 shares the network's parameters, so it follows weight changes, and it generalises over batch
 sizes (the tests check it bit for bit against the eager network in float32). One trace is kept
 per device, dtype and autocast state, made on first use. It runs without TorchScript's
-optimising executor, which profiles the first two calls of every new input shape (a new batch
-size, as sessions join and leave): those took 143 and 96 ms against 34 ms steady, a latency spike
-for every session at once; unoptimised, the graph steps 8 streams in 26.9 ms against 24.9 ms
-optimised and 28.9 ms eager (medians of 30 interleaved calls, bfloat16).
+optimising executor, which profiles the first calls of every new input shape (a new batch size,
+as sessions join and leave): those calls are much slower than a steady step, a latency
+spike for every session at once, and the optimised graph is only a little faster after them.
 
 TorchScript is deprecated from torch 2.13 on (its warning is silenced here), and the project pins
 torch below 2.14. Its successors do not do this job on a CPU server: a `torch.export` program

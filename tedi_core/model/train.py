@@ -6,13 +6,13 @@ the inference staircases (s-frame steps for each trained frames-per-step s); noi
 q_sample; the network predicts x0; minimise the weighted losses.
 
 A conditioned model (config `conditioned = true`) also gets each frame's action and style ids
-(labels.py): a window's clip labels, or for a chained window A's labels on A's frames and B's on
-B's, so the network learns transitions between labelled actions; with probability `relabel` a
-chained window carries B's labels on all its frames, so it also learns to leave a buffer that
-disagrees with its labels (a stream that drifted into another gait). Label dropout sets, each with
-probability `label_dropout`, both labels, the action alone or the style alone of a sample to
-"no label", which trains the unconditioned path that classifier-free guidance needs. A mirrored
-sample's labels are mirrored too ("wave-left-hand" <-> "wave-right-hand").
+(tedi_core/data/labels.py): a window's clip labels, or for a chained window A's labels on A's
+frames and B's on B's, so the network learns transitions between labelled actions; with probability
+`relabel` a chained window carries B's labels on all its frames, so it also learns to leave a
+buffer that disagrees with its labels (a stream that drifted into another gait). Label dropout
+sets, each with probability `label_dropout`, both labels, the action alone or the style alone of a
+sample to "no label", which trains the unconditioned path that classifier-free guidance needs. A
+mirrored sample's labels are mirrored too ("wave-left-hand" <-> "wave-right-hand").
 
 `init` warm-starts from a trained model.pt of the same network (its weights, EMA and
 normaliser; label tables new to the network start at zero, so step 0 samples like it).

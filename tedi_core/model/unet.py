@@ -2,10 +2,11 @@
 
 The network knows nothing of diffusion (schedule.py does): `Unet1D(x, levels) -> x0`, with x and
 x0 (B, C, K) channel-first and levels (B, K), one noise level per frame. A conditioned network
-(num_actions, num_styles > 0) also takes labels (B, 2, K), an action id and a style id per
-frame (labels.py; id 0 is "no label"): their embeddings are added to the level embedding before
-its MLP, so they reach every block through the same FiLM. The label tables start at zero, so a
-network warm-started from an unconditioned one computes exactly what that one did.
+(num_actions, num_styles > 0) also takes labels (B, 2, K), an action id and a style id per frame
+(tedi_core/data/labels.py; id 0 is "no label"): their embeddings are added to the level
+embedding before its MLP, so they reach every block through the same FiLM. The label tables
+start at zero, so a network warm-started from an unconditioned one computes exactly what that
+one did.
 
 For multipliers (1, 2, 4):
 

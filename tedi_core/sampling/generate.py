@@ -1,12 +1,13 @@
 """Offline generation: run one stream for N frames and decode it to motion.
 
 The streaming server does the same stepping for many sessions at once; this is the single
-stream, as-fast-as-possible path used by `tedi-generate` and the evaluation. Guides and a
-trajectory (guidance.py) are scheduled on the stream before its first step, and so are label
-switches (a conditioned model's action and style from an output frame on, sampler.py
-"Labels"). With a foot lock
-config the decoded motion goes through the foot lock (footlock.py), as the server's frames do,
-leaving the guides' frames as generated.
+stream, as-fast-as-possible path used by `tedi-generate` and the evaluation. Its stepping loop,
+`emitted_features`, takes any batch of streams (the benchmarks step many labelled streams at
+once, tedi_core/evaluation/streams.py). Guides and a trajectory (inpainting.py) are scheduled
+on the stream before its first step, and so are label switches (a conditioned model's action
+and style from an output frame on, sampler.py "Labels"). With a foot lock config the decoded
+motion goes through the foot lock (footlock.py), as the server's frames do, leaving the guides'
+frames as generated. (Bare module names here are this subpackage's, tedi_core/sampling/.)
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from tedi_core.data.primer import Primer
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.footlock import FootLockConfig, foot_lock_for, held_frames
 from tedi_core.sampling.inpainting import Controller, Guide, Trajectory
-from tedi_core.sampling.sampler import RollingSampler
+from tedi_core.sampling.sampler import RollingSampler, Stream
 
 
 def generate_features(
@@ -65,17 +66,35 @@ def generate_features(
         controller.schedule_guide(guide)
     if trajectory is not None:
         controller.set_trajectory(trajectory)
-    out: list[Tensor] = []
-    emitted = 0
-    while emitted < frames:
-        step = sampler.step([stream])[0]
-        if step.emitted:
-            out.append(step.frames)
-            emitted += step.frames.shape[0]
-            if on_step is not None:
-                on_step(step.frames.shape[0])
-    normalised = torch.cat(out)[:frames]
-    return model.normalizer.denormalize(normalised)
+    return emitted_features(sampler, [stream], frames, on_step)[0]
+
+
+def emitted_features(
+    sampler: RollingSampler,
+    streams: Sequence[Stream],
+    frames: int,
+    on_step: Callable[[int], None] | None = None,
+) -> list[Tensor]:
+    """Per stream, (frames, C) raw features of its first `frames` emitted frames.
+
+    The streams are stepped as one batch until each has emitted `frames` (a stream's frames
+    depend on the batch it shares in the last float bits only, sampler.py); `on_step(n)` is told
+    of each stream's n frames as they are kept.
+    """
+    if frames < 1:
+        raise ValueError(f"frames must be at least 1, got {frames}")
+    batch = list(streams)
+    kept: list[list[Tensor]] = [[] for _ in batch]
+    counts = [0] * len(batch)
+    while batch and min(counts) < frames:
+        for i, step in enumerate(sampler.step(batch)):
+            if step.emitted and counts[i] < frames:
+                kept[i].append(step.frames)  # (s, C) normalised
+                counts[i] += step.frames.shape[0]
+                if on_step is not None:
+                    on_step(step.frames.shape[0])
+    denormalize = sampler.model.normalizer.denormalize
+    return [denormalize(torch.cat(parts)[:frames]) for parts in kept]
 
 
 def decode_generated(

@@ -5,9 +5,9 @@ them over the x0 prediction at buffer positions >= margin, leaving the first `ma
 to the model so it can smooth the transition into the pinned frames (Algorithm 1). Only the
 way in needs that: a guide's or trajectory's frames from its `margin`-th on are pinned strict,
 honoured at every position, so they are emitted exactly as given. Left to the model inside the
-margin, every frame was re-predicted at the lowest levels, where the network is least exact:
-on the bundled model guide frames came out 0.22-0.31 sizes off, and a trajectory's
-displacements drifted into a path 1.3 sizes off.
+margin, every frame would be re-predicted at the lowest levels, where the network is least
+exact, and guide frames and a trajectory's path would come out well off what was asked
+(docs/model-card.md, "Quality", guides and trajectories).
 
 Symbols (paper -> code)
     Q_i, l_i, n_i    Guide.features (l_i, C), its length, Guide.start

@@ -17,51 +17,50 @@ Symbols (paper -> code)
 
 Temperature. The posterior noise of every step into a level >= `hot_from` is scaled by
 `temperature` (1: the paper's exact posterior). Above 1 the far future of the buffer is drawn
-more boldly: on the Bandai Namco model a stream that reaches a still pose stays there with the
-exact posterior, and keeps moving with 1.25 from level 20 (docs/model-card.md has the figures).
-The low levels, where frames are finished, keep the exact posterior. A checkpoint may carry its
-recommended values in metadata["sampling"] = {"temperature": t, "hot_from": level}; they are
-the default, and 1 where absent.
+more boldly, so a stream that reaches a still pose is less likely to stay there (the bundled
+model's figures are in docs/model-card.md). The low levels, where frames are finished, keep the
+exact posterior. Defaults for this and the options below: the checkpoint's SamplingAdvice
+(tedi_core/model/advice.py), else the plain sampler's values.
 
 Smoothing. The network's x0 predictions jitter from frame to frame (its per-frame errors are
-nearly independent: on real windows noised to level 0 the predicted motion's jerk is about 20x
-the real one). With `smoothing` w > 0 each popped frame is replaced by a weighted mean of the
+nearly independent, so the predicted motion's jerk is far above real motion's; figures in
+docs/sampling.md). With `smoothing` w > 0 each popped frame is replaced by a weighted mean of the
 w raw frames popped before it and the w frames after it as this step predicts them: a centred
 low-pass filter at no added latency, since the buffer holds those future frames anyway. Only
 the output is filtered; the buffer, and so the model's own continuation, is untouched. The
 weights (smoothing_kernel) are a Hann-windowed sinc of cutoff `smoothing_cutoff` Hz, flat
-below the cutoff, or without a cutoff a Gaussian of sigma w/2, which also softens the gait
-itself (at w = 3 it keeps 90 % of real walks' joint speed; 6 frames at 5 Hz keep 97 %).
-Defaults: metadata["sampling"]["smoothing"] and ["smoothing_cutoff"], else 0 (off) and none;
-a cutoff of 0 asks for the Gaussian whatever the advice.
+below the cutoff, or without a cutoff a Gaussian of sigma w/2, whose gain falls from 0 Hz on
+and so also softens the gait itself. Without advice: 0 (off); a cutoff of 0 asks for the
+Gaussian whatever the advice.
 
 Precision. "bfloat16" runs the network under torch.autocast (the buffer, posterior and pins
-stay float32): on this 2-core CPU a batch of 8 streams steps about 1.5x faster, a single stream
-slower. Its outputs differ from float32 ones in the last bits, and may depend on the batch a
+stay float32): it pays only on a CPU with bfloat16 units (docs/reliability.md). Its outputs
+differ from float32 ones in the last bits, and may depend on the batch a
 stream shares (the kernels block by batch size), so only float32 keeps a stream bit-identical
 alone and in any batch, and across servers for snapshots.
 
 Tracing. `traced=True` runs the network's steady and guided passes as a TorchScript trace
-(traced.py): the same x0 (bit for bit in float32), but the whole forward pass runs with the GIL
-released, so a server's other threads no longer stall the engine between kernels.
+(tedi_core/model/traced.py): the same x0 (bit for bit in float32), but the whole forward pass
+runs with the GIL released, so a server's other threads no longer stall the engine between
+kernels.
 
 Labels. With a conditioned model every buffer position carries an action id and a style id
-(Stream.labels (2, K); 0 is "no label", labels.py). A frame gets its labels when it is pushed
-into the buffer, from the stream's label plan: set_labels(stream, ids, frame=n) makes frames from
-n on carry `ids` (and drops any change planned at or after n). By default n is the next frame
-to be pushed (`head + K`), so the change reaches the buffer at its noisiest level and the buffer
-plans the transition over K frames: frames before n - K + 1 are computed exactly as without the
-change (before n - K + 1 - w with output smoothing w, whose lookahead reaches w frames ahead),
-and every frame from n on carries the new labels. A smaller n (down to the next frame
-out, `head`) relabels the buffer's frames from n at once: a quicker change, planned over fewer
-frames.
+(Stream.labels (2, K); 0 is "no label", tedi_core/data/labels.py). A frame gets its labels when
+it is pushed into the buffer, from the stream's label plan: set_labels(stream, ids, frame=n)
+makes frames from n on carry `ids` (and drops any change planned at or after n). By default n is
+the next frame to be pushed (`head + K`), so the change reaches the buffer at its noisiest level
+and the buffer plans the transition over K frames: frames before n - K + 1 are computed exactly
+as without the change (before n - K + 1 - w with output smoothing w, whose lookahead reaches w
+frames ahead), and every frame from n on carries the new labels. A smaller n (down to the next
+frame out, `head`) relabels the buffer's frames from n at once: a quicker change, planned over
+fewer frames.
 
 Classifier-free guidance (Ho & Salimans 2022). A labelled stream with guidance scale w != 1 is
 run twice in the same batched forward pass, with its labels and with none:
 x0 = x0_none + w (x0_labels - x0_none). w = 1 is the plain conditional model (one pass), w = 0
 the unconditioned one (one pass, labels ignored), w > 1 pushes further from "no label" (two
 passes: the stream costs twice the compute). A stream without labels is one unconditioned pass
-whatever w. Default: metadata["sampling"]["guidance"], else 1. The per-frame conditioning of a
+whatever w. Without advice: 1. The per-frame conditioning of a
 streaming stream depends only on its labels (the staircase is fixed): it is cached per label
 pattern, so a label change costs one embedding per distinct pattern, not one per step.
 
@@ -145,7 +144,7 @@ class RollingSampler:
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
         self.conditioned = model.config.unet.conditioned
         self._label_conds: OrderedDict[bytes, LevelConditioning] = OrderedDict()
-        # the network as a TorchScript trace (traced.py); another module (a test's) runs eagerly
+        # the network as a TorchScript trace (model/traced.py); a test's module runs eagerly
         self.traced = traced and isinstance(self.network, Unet1D)
         self.denoiser = Denoiser(
             TracedNetwork(self.network) if self.traced else self.network,

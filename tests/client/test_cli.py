@@ -10,13 +10,13 @@ import pytest
 
 from tedi_client import Client
 from tedi_client.cli import build_parser, main
-from tedi_core.data.bvh import format_bvh, read_bvh
-from tests.server.conftest import LiveServer
-from tests.synthetic import synthetic_clip
+from tedi_core.data.bvh import read_bvh
+from tests.helpers.server import LiveServer
+from tests.helpers.synthetic import clip_bvh
 
 
 def write_clip(path: Path, frames: int, seed: int = 0, fps: float = 30.0) -> Path:
-    path.write_text(format_bvh(synthetic_clip(frames, fps, seed).to_bvh()))
+    path.write_text(clip_bvh(frames, seed, fps))
     return path
 
 

@@ -29,14 +29,8 @@ from tedi_client import (
     Unauthorized,
 )
 from tedi_client.errors import api_error
-from tedi_core.data.bvh import format_bvh
-from tests.server.conftest import LiveServer, make_server
-from tests.synthetic import synthetic_clip
-
-
-def clip_bvh(frames: int = 12, seed: int = 4) -> str:
-    """BVH text of the tiny model's skeleton."""
-    return format_bvh(synthetic_clip(frames, 30.0, seed).to_bvh())
+from tests.helpers.server import LiveServer, make_server
+from tests.helpers.synthetic import clip_bvh
 
 
 def warmed_up(status: Callable[[], SessionStatus]) -> SessionStatus:
@@ -70,7 +64,7 @@ def test_a_session_is_steered_inspected_snapshotted_and_deleted(client: Client) 
     assert session.info is not None and session.info.seed == 42
     assert session.info.frames_per_step == 2 and session.info.next_seq == 0
     assert session.token not in repr(session)
-    guide = session.add_guide(Clip.bvh(clip_bvh(12)), frame=40)
+    guide = session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=40)
     assert (guide.id, guide.name, guide.state) == (1, "upload.bvh", "scheduled")
     assert guide.frames == range(40, 52)
     span = session.set_trajectory(Trajectory(60, np.stack([np.arange(30.0), np.zeros(30)], 1)))
@@ -111,7 +105,7 @@ def test_a_new_primer_and_clips_by_name(with_clips: LiveServer) -> None:
 
 def test_a_guide_from_a_file_and_a_trajectory_from_json(client: Client, tmp_path: Path) -> None:
     path = tmp_path / "g.bvh"
-    path.write_text(clip_bvh(10))
+    path.write_text(clip_bvh(10, 4))
     session = client.create_session(seed=3)
     assert session.add_guide(Clip.file(path), frame=30).frames == range(30, 40)
     traj = tmp_path / "t.json"
@@ -132,14 +126,14 @@ def test_a_late_or_overlapping_guide_raises_conflict_with_the_earliest_frame(
     session = client.create_session(seed=2)
     earliest = warmed_up(session.status).earliest_schedulable
     with pytest.raises(Conflict) as late:
-        session.add_guide(Clip.bvh(clip_bvh()), frame=1)
+        session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=1)
     assert late.value.status == 409 and late.value.error == "conflict"
     assert late.value.earliest_frame == earliest == 6  # frame 0 made, plus the margin of 5
     assert "too late" in late.value.message
-    assert session.add_guide(Clip.bvh(clip_bvh()), frame=earliest).start == earliest
-    session.add_guide(Clip.bvh(clip_bvh(12)), frame=100)
+    assert session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=earliest).start == earliest
+    session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=100)
     with pytest.raises(Conflict) as clash:
-        session.add_guide(Clip.bvh(clip_bvh(12)), frame=105)
+        session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=105)
     assert clash.value.earliest_frame == 112
     with pytest.raises(Conflict) as traj:
         session.set_trajectory(Trajectory(0, np.zeros((3, 2))))
@@ -165,9 +159,9 @@ def test_unknown_sessions_wrong_tokens_and_bad_input_raise_their_errors(
         session.add_guide(Clip({"clip": "a", "bvh": "b"}, "two sources"), frame=100)
     assert "exactly one of" in schema.value.problems[0]["problem"]
     with pytest.raises(ValueError, match="finite"):
-        session.add_guide(Clip.bvh(clip_bvh()), frame=100, turn=True, heading=float("nan"))
+        session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=100, turn=True, heading=float("nan"))
     with pytest.raises(TooLarge):
-        session.add_guide(Clip.bvh(clip_bvh(1000)), frame=100)
+        session.add_guide(Clip.bvh(clip_bvh(1000, 4)), frame=100)
     assert isinstance(schema.value, ApiError)
 
 
@@ -213,10 +207,10 @@ def test_the_async_api_does_the_same(live: LiveServer) -> None:
         async with AsyncClient(live.url) as client:
             assert (await client.skeleton()).num_joints == 7
             session = await client.create_session(seed=9)
-            guide = await session.add_guide(Clip.bvh(clip_bvh(12)), frame=30)
+            guide = await session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=30)
             assert guide.frames == range(30, 42)
             with pytest.raises(Conflict) as late:
-                await session.add_guide(Clip.bvh(clip_bvh()), frame=0)
+                await session.add_guide(Clip.bvh(clip_bvh(12, 4)), frame=0)
             assert late.value.earliest_frame in (5, 6)  # 6 once the first frame is made
             await session.delete()
             with pytest.raises(NotFound):

@@ -22,7 +22,8 @@ from tedi_client import (
     Session,
 )
 from tedi_client.cli import main
-from tests.server.conftest import K, LiveServer, make_server, tiny_conditioned_model
+from tests.helpers.models import K, tiny_conditioned_model
+from tests.helpers.server import LiveServer, make_server
 
 
 @pytest.fixture

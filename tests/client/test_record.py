@@ -12,8 +12,8 @@ from tedi_client import Client, Frame, write_bvh
 from tedi_core.data.bvh import read_bvh
 from tedi_core.data.motion import Motion
 from tedi_core.data.rotations import quat_to_matrix
-from tests.client.conftest import CARRIER_OFFSET
-from tests.server.conftest import LiveServer
+from tests.helpers.models import CARRIER_OFFSET
+from tests.helpers.server import LiveServer
 
 
 def assert_motion_is_the_frames(motion: Motion, frames: list[Frame], root: int) -> None:

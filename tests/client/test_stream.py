@@ -23,8 +23,8 @@ from tedi_client import (
 )
 from tedi_core.data.bvh import read_bvh
 from tedi_server.frames import decode_message
-from tests.client.conftest import DropProxy
-from tests.server.conftest import LiveServer, make_server
+from tests.helpers.proxy import DropProxy
+from tests.helpers.server import LiveServer, make_server
 
 
 def seqs(frames: list[Frame]) -> list[int]:

@@ -27,18 +27,12 @@ import numpy as np
 import pytest
 
 from tedi_core.data.skeleton import Skeleton
-from tedi_server.app import create_app
-from tedi_server.settings import Settings
-from tests.server.conftest import (
-    LiveServer,
-    make_server,
-    run_server,
-    tiny_conditioned_model,
-    tiny_model,
-)
+from tests.helpers.models import tiny_conditioned_model, tiny_model
+from tests.helpers.paths import REPO
+from tests.helpers.server import LiveServer, make_server
 
 GODOT = shutil.which("godot3-server")
-PROJECT = Path(__file__).resolve().parents[2] / "clients" / "godot"
+PROJECT = REPO / "clients" / "godot"
 RUN_TIMEOUT_S = 60.0  # the whole godot3-server process, start-up included
 
 pytestmark = pytest.mark.skipif(
@@ -108,12 +102,7 @@ def carrier_server() -> Iterator[LiveServer]:
         (None,) * 7,
         1,
     )
-    app = create_app(
-        Settings(history_s=10.0, max_lag_s=5.0), dataclasses.replace(model, skeleton=carried)
-    )
-    for url in run_server(app):
-        with httpx.Client(base_url=url, timeout=10) as http:
-            yield LiveServer(url, app, http)
+    yield from make_server(dataclasses.replace(model, skeleton=carried))
 
 
 def test_headless_client_poses_90_frames_in_5_s(live: LiveServer, tmp_path: Path) -> None:

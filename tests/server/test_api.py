@@ -8,21 +8,8 @@ import time
 import pytest
 from websockets.sync.client import connect
 
-from tedi_core.data.bvh import format_bvh
-from tests.server.conftest import LiveServer, make_server
-from tests.server.test_stream import frames, hello
-from tests.synthetic import synthetic_clip
-
-
-def guide_bvh(frames_: int = 10, seed: int = 0) -> str:
-    return format_bvh(synthetic_clip(frames_, 30.0, seed).to_bvh())
-
-
-def error(r: object, status: int) -> dict[str, object]:
-    assert getattr(r, "status_code") == status, getattr(r, "text")  # noqa: B009
-    body = getattr(r, "json")()  # noqa: B009
-    assert isinstance(body["error"], str) and isinstance(body["message"], str)
-    return dict(body)
+from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.synthetic import clip_bvh
 
 
 def test_model_routes_describe_the_skeleton_and_clips(live: LiveServer) -> None:
@@ -72,7 +59,7 @@ def test_session_status_guides_list_and_cancel(live: LiveServer) -> None:
     s = live.create(seed=4)
     auth, sid = live.auth(s), s["id"]
     g = live.http.post(
-        f"/sessions/{sid}/guides", headers=auth, json={"frame": 30, "bvh": guide_bvh()}
+        f"/sessions/{sid}/guides", headers=auth, json={"frame": 30, "bvh": clip_bvh()}
     )
     assert g.status_code == 201
     status = live.http.get(f"/sessions/{sid}", headers=auth).json()
@@ -86,7 +73,7 @@ def test_session_status_guides_list_and_cancel(live: LiveServer) -> None:
     error(live.http.delete(f"/sessions/{sid}/guides/99", headers=auth), 404)
     # the cancelled slot is free again
     again = live.http.post(
-        f"/sessions/{sid}/guides", headers=auth, json={"frame": 30, "bvh": guide_bvh()}
+        f"/sessions/{sid}/guides", headers=auth, json={"frame": 30, "bvh": clip_bvh()}
     )
     assert again.status_code == 201
 
@@ -105,19 +92,19 @@ def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) ->
         other = live.create(seed=3)
         error(live.http.get(f"/sessions/{sid}", headers=live.auth(other)), 403)
         url = f"/sessions/{sid}/guides"
-        late = error(live.http.post(url, headers=auth, json={"frame": 3, "bvh": guide_bvh()}), 409)
+        late = error(live.http.post(url, headers=auth, json={"frame": 3, "bvh": clip_bvh()}), 409)
         assert isinstance(late["earliest_frame"], int) and late["earliest_frame"] > 3
-        ok = live.http.post(url, headers=auth, json={"frame": 400, "bvh": guide_bvh()})
+        ok = live.http.post(url, headers=auth, json={"frame": 400, "bvh": clip_bvh()})
         assert ok.status_code == 201
         clash = error(
-            live.http.post(url, headers=auth, json={"frame": 405, "bvh": guide_bvh()}), 409
+            live.http.post(url, headers=auth, json={"frame": 405, "bvh": clip_bvh()}), 409
         )
         assert clash["earliest_frame"] == 410
         bad = error(
             live.http.post(url, headers=auth, json={"frame": 500, "bvh": "HIERARCHY\nROOT"}), 422
         )
         assert "BVH" in str(bad["message"])
-        cmu_like = guide_bvh().replace("Leg_L", "LeftUpLeg")
+        cmu_like = clip_bvh().replace("Leg_L", "LeftUpLeg")
         assert "skeleton" in str(
             error(live.http.post(url, headers=auth, json={"frame": 500, "bvh": cmu_like}), 422)[
                 "message"
@@ -125,7 +112,7 @@ def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) ->
         )
         error(live.http.post(url, headers=auth, json={"frame": 500, "clip": "no-such-clip"}), 404)
         error(live.http.post(url, headers=auth, json={"frame": 500}), 422)
-        error(live.http.post(url, headers=auth, json={"frame": 500, "bvh": guide_bvh(1000)}), 413)
+        error(live.http.post(url, headers=auth, json={"frame": 500, "bvh": clip_bvh(1000)}), 413)
         nan_frames = {"fps": 30, "root": [[0, float("nan"), 0]], "rotations": [[[1, 0, 0, 0]] * 7]}
         body = json.dumps({"frame": 500, "frames": nan_frames})  # NaN literal, as JS would not
         error(
@@ -149,7 +136,7 @@ def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) ->
         error(live.http.put(f"/sessions/{sid}/primer", headers=auth, json={"bvh": huge}), 413)
         error(live.http.post("/sessions", json={"frames_per_step": 3}), 422)
         error(live.http.post("/sessions", json={"fps": 60}), 422)
-        two = {"bvh": guide_bvh(2)}  # shorter than one step of 4 frames
+        two = {"bvh": clip_bvh(2)}  # shorter than one step of 4 frames
         assert "primer" in str(
             error(live.http.post("/sessions", json={"frames_per_step": 4, "primer": two}), 422)[
                 "message"
@@ -162,13 +149,13 @@ def test_every_error_of_the_contract_and_the_stream_goes_on(live: LiveServer) ->
 
 
 def test_a_primer_upload_continues_from_it_without_a_gap(live: LiveServer) -> None:
-    primer = synthetic_clip(20, 60.0, 7)  # another fps: resampled to the model's 30
-    s = live.create(seed=1, primer={"bvh": format_bvh(primer.to_bvh())})
+    primer = clip_bvh(20, 7, fps=60.0)  # another fps: resampled to the model's 30
+    s = live.create(seed=1, primer={"bvh": primer})
     with connect(live.stream_url(s, pace="fast")) as ws:
         hello(ws)
         got = frames(ws, 20)
         r = live.http.put(
-            f"/sessions/{s['id']}/primer", headers=live.auth(s), json={"bvh": guide_bvh(24, 3)}
+            f"/sessions/{s['id']}/primer", headers=live.auth(s), json={"bvh": clip_bvh(24, 3)}
         )
         assert r.status_code == 200, r.text
         starts = r.json()["starts_at"]

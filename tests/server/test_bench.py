@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.bench import PeakRss, bench_server, rss_mb
-from tests.server.conftest import tiny_model
+from tests.helpers.checkpoints import save_model
+from tests.helpers.models import tiny_model
 
 
 def test_rss_is_read_from_proc_and_its_peak_is_sampled() -> None:
@@ -29,16 +29,8 @@ def test_rss_is_read_from_proc_and_its_peak_is_sampled() -> None:
 
 
 def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) -> None:
-    model = tiny_model()
-    path = tmp_path / "tiny.pt"
-    weights = model.network.state_dict()
-    save_checkpoint(
-        path,
-        model_payload(
-            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
-        ),
-    )
-    report = bench_server(2, 1.0, str(path), threads=1, fast_seconds=1.0, log=lambda _: None)
+    path = save_model(tiny_model(), tmp_path / "tiny.pt")
+    report = bench_server(2, 1.0, path, threads=1, fast_seconds=1.0, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0
     assert report["traced"] is True  # TEDI_TRACE's default, in the server and the raw sampler
     assert len(report["overhead_rounds"]) == 5

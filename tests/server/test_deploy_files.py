@@ -13,9 +13,10 @@ import pytest
 import yaml
 
 from tedi_server import healthcheck
-from tests.server.conftest import LiveServer
+from tests.helpers.paths import REPO
+from tests.helpers.server import LiveServer
 
-DOCKER = Path(__file__).resolve().parents[2] / "docker"
+DOCKER = REPO / "docker"
 
 
 def test_the_dockerfile_passes_hadolint() -> None:

@@ -13,18 +13,9 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from tedi_server.frames import decode_message
-from tests.server.conftest import LiveServer, make_server
+from tests.helpers.server import LiveServer, frames, make_server
 
 KEY = "k" * 24
-
-
-def frames(ws: ClientConnection, n: int) -> list[dict[str, Any]]:
-    out = []
-    while len(out) < n:
-        msg = decode_message(ws.recv(timeout=20))
-        if msg["type"] == "frame":
-            out.append(msg)
-    return out
 
 
 def until_closed(ws: ClientConnection) -> tuple[list[dict[str, Any]], int, str]:

@@ -1,4 +1,4 @@
-"""Faults (issue 9): clients that never read or keep dropping, session churn, and an engine step
+"""Faults: clients that never read or keep dropping, session churn, and an engine step
 that raises. Through all of them the other sessions stream on and nothing needs a restart."""
 
 from __future__ import annotations
@@ -16,9 +16,8 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from tedi_core.sampling.sampler import RollingSampler
-from tests.server.conftest import LiveServer, make_server
-from tests.server.probes import HealthProbe, Watcher
-from tests.server.test_stream import frames, hello
+from tests.helpers.probes import HealthProbe, Watcher
+from tests.helpers.server import LiveServer, frames, hello, make_server
 
 
 @pytest.fixture

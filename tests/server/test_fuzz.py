@@ -1,4 +1,4 @@
-"""Schemathesis against the server's own OpenAPI schema, on a live server (issue 9).
+"""Schemathesis against the server's own OpenAPI schema, on a live server.
 
 Every operation gets generated requests, with a live session's id and token, a live id with a
 wrong or no token, or whatever the schema allows: no 5xx, every status, header and body as the
@@ -20,10 +20,9 @@ from schemathesis.checks import positive_data_acceptance
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tedi_core.data.bvh import format_bvh
-from tests.server.conftest import LiveServer, make_server
-from tests.server.probes import Watcher
-from tests.synthetic import synthetic_clip
+from tests.helpers.probes import Watcher
+from tests.helpers.server import LiveServer, make_server
+from tests.helpers.synthetic import clip_bvh
 
 # Schema-valid is not always valid: a primer's root and rotation counts must agree, a guide
 # must not start inside the margin. Those 422s and 409s are the contract (docs/protocol.md).
@@ -31,7 +30,7 @@ EXCLUDED = [positive_data_acceptance]
 EXAMPLES = 100  # per operation, at most (hypothesis stops early on small inputs)
 API_KEY = "fuzz-key"
 POOL = 3  # sessions whose ids and tokens the fuzzer uses
-CLIP_BVH = format_bvh(synthetic_clip(24, 30.0, 5).to_bvh())
+CLIP_BVH = clip_bvh(24, 5)
 
 
 @pytest.fixture(scope="module")

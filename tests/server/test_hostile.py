@@ -1,4 +1,4 @@
-"""Hostile uploads against a real server process (issue 9): bad BVH and bad JSON of every kind
+"""Hostile uploads against a real server process: bad BVH and bad JSON of every kind
 (tests/server/hostile/, plus huge ones generated here), bodies of 100 MB, slow uploads.
 
 Each is refused with its 4xx within a bounded time; the server's peak memory stays bounded;
@@ -19,11 +19,11 @@ from typing import Any
 import httpx
 import pytest
 
-from tedi_core.data.bvh import format_bvh
 from tedi_server.process import ServerProcess
-from tests.server.probes import HealthProbe, Watcher
-from tests.server.test_soak import tiny_checkpoint
-from tests.synthetic import synthetic_clip
+from tests.helpers.checkpoints import save_model
+from tests.helpers.models import tiny_model
+from tests.helpers.probes import HealthProbe, Watcher
+from tests.helpers.synthetic import clip_bvh
 
 CORPUS = Path(__file__).parent / "hostile"
 REFUSED = {  # every other file: 422
@@ -55,7 +55,7 @@ class Target:
 @pytest.fixture(scope="module")
 def target(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Target]:
     env = {"TEDI_BODY_TIMEOUT_S": str(BODY_TIMEOUT_S)}
-    checkpoint = tiny_checkpoint(tmp_path_factory.mktemp("hostile"))
+    checkpoint = save_model(tiny_model(), tmp_path_factory.mktemp("hostile") / "tiny.pt")
     with ServerProcess(checkpoint, env=env) as server, httpx.Client(base_url=server.url) as http:
         http.timeout = httpx.Timeout(60)
         session = http.post("/sessions", json={"seed": 1}).json()
@@ -124,7 +124,7 @@ def _skeleton_bvh(joints: int, nested: bool) -> str:
 
 def _repeated_frames(frames: int) -> str:
     """The model's skeleton with one frame repeated: a small file of many frames."""
-    head = format_bvh(synthetic_clip(2, 30.0, 0).to_bvh()).split("MOTION")[0]
+    head = clip_bvh(2).split("MOTION")[0]
     line = " ".join(["0"] * 24)
     return head + f"MOTION\nFrames: {frames}\nFrame Time: 0.0333333\n" + "\n".join([line] * frames)
 

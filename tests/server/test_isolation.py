@@ -1,4 +1,4 @@
-"""Isolation (issue 9): one session's token opens no other session, the API key guards creation,
+"""Isolation: one session's token opens no other session, the API key guards creation,
 tokens are compared in constant time and never logged, and browser origins are allow-listed."""
 
 from __future__ import annotations
@@ -13,13 +13,12 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from tedi_server import app as app_module
 from tedi_server.origins import OriginPolicy
 from tedi_server.process import ServerProcess
-from tests.server.conftest import LiveServer, make_server
-from tests.server.test_api import error, guide_bvh
-from tests.server.test_soak import tiny_checkpoint
-from tests.server.test_stream import frames, hello
+from tests.helpers.checkpoints import save_model
+from tests.helpers.models import tiny_model
+from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.synthetic import clip_bvh
 
 KEY = "the-api-key"
 
@@ -38,10 +37,10 @@ def _routes(b: dict[str, Any]) -> list[tuple[str, str, dict[str, Any] | None]]:
         ("GET", f"/sessions/{sid}", None),
         ("GET", f"/sessions/{sid}/snapshot", None),
         ("GET", f"/sessions/{sid}/guides", None),
-        ("POST", f"/sessions/{sid}/guides", {"frame": 60, "bvh": guide_bvh()}),
+        ("POST", f"/sessions/{sid}/guides", {"frame": 60, "bvh": clip_bvh()}),
         ("DELETE", f"/sessions/{sid}/guides/1", None),
         ("POST", f"/sessions/{sid}/trajectory", {"start": 60, "xz": [[0.0, 0.0]]}),
-        ("PUT", f"/sessions/{sid}/primer", {"bvh": guide_bvh(20)}),
+        ("PUT", f"/sessions/{sid}/primer", {"bvh": clip_bvh(20)}),
         ("PUT", f"/sessions/{sid}/labels", {"guidance": 2.0}),
         ("DELETE", f"/sessions/{sid}", None),
     ]
@@ -50,7 +49,7 @@ def _routes(b: dict[str, Any]) -> list[tuple[str, str, dict[str, Any] | None]]:
 def test_a_token_of_one_session_neither_reads_nor_changes_another(keyed: LiveServer) -> None:
     a, b = keyed.create(seed=1), keyed.create(seed=2)
     g = keyed.http.post(
-        f"/sessions/{b['id']}/guides", headers=keyed.auth(b), json={"frame": 90, "bvh": guide_bvh()}
+        f"/sessions/{b['id']}/guides", headers=keyed.auth(b), json={"frame": 90, "bvh": clip_bvh()}
     )
     assert g.status_code == 201
     before = keyed.http.get(f"/sessions/{b['id']}", headers=keyed.auth(b)).json()
@@ -91,7 +90,7 @@ def test_tokens_and_keys_are_compared_in_constant_time(
         seen.append((given, expected))
         return real(given, expected)
 
-    monkeypatch.setattr(app_module.hmac, "compare_digest", spy)
+    monkeypatch.setattr(hmac, "compare_digest", spy)  # the module every check calls
     s = keyed.create(seed=3)
     keyed.http.get(f"/sessions/{s['id']}", headers=keyed.auth(s))
     with connect(keyed.stream_url(s, pace="fast")) as ws:
@@ -104,7 +103,8 @@ def test_tokens_and_keys_are_compared_in_constant_time(
 
 def test_tokens_never_reach_the_log(tmp_path: Path) -> None:
     args = ("--log-level", "info", "--access-log")  # the most the server ever logs
-    with ServerProcess(tiny_checkpoint(tmp_path), args=args) as server:
+    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
+    with ServerProcess(checkpoint, args=args) as server:
         with httpx.Client(base_url=server.url, timeout=10) as http:
             s = http.post("/sessions", json={}).json()
             http.get(f"/sessions/{s['id']}", params={"token": s["token"]})

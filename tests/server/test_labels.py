@@ -13,9 +13,9 @@ import torch
 from websockets.sync.client import connect
 
 from tedi_core.sampling.sampler import RollingSampler
-from tests.server.conftest import K, LiveServer, make_server, tiny_conditioned_model
-from tests.server.test_api import error, guide_bvh
-from tests.server.test_stream import frames, hello
+from tests.helpers.models import K, tiny_conditioned_model
+from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.synthetic import clip_bvh
 
 
 @pytest.fixture
@@ -214,7 +214,7 @@ def test_a_new_primer_keeps_the_labels_and_the_plan(cond: LiveServer) -> None:
     first_frame_made(cond, s)
     put(cond, s, {"action": "run", "frame": 80})
     r = cond.http.put(
-        f"/sessions/{s['id']}/primer", headers=cond.auth(s), json={"bvh": guide_bvh(8)}
+        f"/sessions/{s['id']}/primer", headers=cond.auth(s), json={"bvh": clip_bvh(8)}
     )
     assert r.status_code == 200, r.text
     starts = r.json()["starts_at"]

@@ -27,15 +27,16 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.cli import drain_main
 from tedi_server.frames import decode_message
 from tedi_server.process import free_port
-from tests.server.conftest import tiny_model
+from tests.helpers.checkpoints import save_model
+from tests.helpers.models import tiny_model
+from tests.helpers.paths import REPO
 
 pytestmark = pytest.mark.nginx
 
-CONF = Path(__file__).resolve().parents[2] / "docker" / "nginx.conf"
+CONF = REPO / "docker" / "nginx.conf"
 NGINX = shutil.which("nginx", path=f"{os.environ.get('PATH', '')}:/usr/sbin:/sbin")
 KEY = "test-admin-key-0123456789"
 TAGS = ("a", "b")
@@ -115,22 +116,14 @@ class Cluster:
 def cluster(tmp_path: Path) -> Iterator[Cluster]:
     if NGINX is None:
         pytest.skip("nginx is not installed (.ci/run installs Debian's nginx)")
-    model = tiny_model()
-    checkpoint = tmp_path / "tiny.pt"
-    weights = model.network.state_dict()
-    save_checkpoint(
-        checkpoint,
-        model_payload(
-            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
-        ),
-    )
+    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
     ports = {tag: free_port() for tag in TAGS}
     procs: dict[str, subprocess.Popen[bytes]] = {}
     try:
         for tag, port in ports.items():
             env = {
                 **os.environ,
-                "TEDI_MODEL": str(checkpoint),
+                "TEDI_MODEL": checkpoint,
                 "TEDI_REPLICA": tag,
                 "TEDI_ADMIN_KEY": KEY,
                 "TEDI_THREADS": "1",

@@ -7,22 +7,9 @@ from pathlib import Path
 import pytest
 
 from tedi_core.cli.bench import main
-from tedi_core.model.checkpoint import model_payload, save_checkpoint
 from tedi_server.soak import Histogram, Reader, soak
-from tests.server.conftest import tiny_model
-
-
-def tiny_checkpoint(folder: Path) -> str:
-    model = tiny_model()
-    path = folder / "tiny.pt"
-    weights = model.network.state_dict()
-    save_checkpoint(
-        path,
-        model_payload(
-            model.config, model.skeleton, model.normalizer, weights, 7, model.metadata, model.advice
-        ),
-    )
-    return str(path)
+from tests.helpers.checkpoints import save_model
+from tests.helpers.models import tiny_model
 
 
 def test_a_reader_counts_gaps_and_repeats() -> None:
@@ -51,7 +38,8 @@ def test_step_latency_comes_from_the_metrics_histogram_between_two_reads() -> No
 
 
 def test_a_short_soak_loses_nothing_and_memory_stays_flat(tmp_path: Path) -> None:
-    report = soak(2, 0.25, tiny_checkpoint(tmp_path), sample_s=1.0, log=lambda _: None)
+    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
+    report = soak(2, 0.25, checkpoint, sample_s=1.0, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0, report
     assert not report["client_errors"] and report["server_alive"]
     assert report["engine_errors"] == 0
@@ -64,7 +52,8 @@ def test_a_short_soak_loses_nothing_and_memory_stays_flat(tmp_path: Path) -> Non
 def test_the_soak_command_writes_its_report_and_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "soak.json", tmp_path / "soak.png"
     argv = ["soak", "--sessions", "1", "--minutes", "0.1", "--sample-seconds", "1"]
-    argv += ["--checkpoint", tiny_checkpoint(tmp_path), "--out", str(out), "--plot", str(png)]
+    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
+    argv += ["--checkpoint", checkpoint, "--out", str(out), "--plot", str(png)]
     code = main([*argv, "--json"])
     assert out.exists() and png.read_bytes()[:4] == b"\x89PNG"
     assert code in (0, 1)  # 1: a target missed, e.g. fps on a loaded machine

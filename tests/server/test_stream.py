@@ -11,7 +11,7 @@ import httpx
 import pytest
 import torch
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import ClientConnection, connect
+from websockets.sync.client import connect
 
 from tedi_core.data.bvh import format_bvh
 from tedi_core.data.motion import Motion
@@ -22,24 +22,9 @@ from tedi_core.sampling.inpainting import Guide, Trajectory
 from tedi_server.app import create_app
 from tedi_server.frames import decode_frames, decode_message
 from tedi_server.settings import Settings
-from tests.core.sampling.test_inpainting import SnapDenoiser
-from tests.server.conftest import LiveServer, make_server, run_server, tiny_model
-from tests.synthetic import legged_skeleton, synthetic_clip
-
-
-def frames(ws: ClientConnection, n: int) -> list[dict[str, Any]]:
-    out = []
-    while len(out) < n:
-        msg = decode_message(ws.recv(timeout=20))
-        if msg["type"] == "frame":
-            out.append(msg)
-    return out
-
-
-def hello(ws: ClientConnection) -> dict[str, Any]:
-    msg = decode_message(ws.recv(timeout=20))
-    assert msg["type"] == "hello"
-    return msg
+from tests.helpers.models import SnapDenoiser, tiny_model
+from tests.helpers.server import LiveServer, frames, hello, make_server, run_server
+from tests.helpers.synthetic import legged_skeleton, synthetic_clip
 
 
 @pytest.mark.parametrize("wire", ["msgpack", "json"])
@@ -280,7 +265,7 @@ def test_a_deleted_session_closes_its_stream(live: LiveServer, pace: str) -> Non
 
 def test_a_guide_arrives_exactly_at_its_promised_frames() -> None:
     """With a denoiser that reads back what the buffer holds (SnapDenoiser, see
-    tests/core/sampling/test_inpainting.py), every frame of a guide sent as JSON frames reaches
+    tests/helpers/models.py), every frame of a guide sent as JSON frames reaches
     the client exactly, placed where the stream is: same rotations, per-frame root displacement,
     height."""
     gen = torch.Generator().manual_seed(0)

@@ -7,8 +7,9 @@ import time
 import torch
 from websockets.sync.client import connect
 
-from tests.server.conftest import LiveServer, make_server, tiny_conditioned_model
-from tests.server.test_stream import frames, hello
+from tests.helpers.models import tiny_conditioned_model
+from tests.helpers.server import LiveServer, frames, hello, make_server
+from tests.helpers.tolerances import STREAM_ROTATIONS
 
 
 def _pool_full(live: LiveServer, s: int, size: int) -> None:
@@ -32,9 +33,9 @@ def test_a_pooled_session_is_the_stream_its_seed_gives() -> None:
                 hello(ws)
                 streams.append([m["rotations"] for m in frames(ws, 40)])
         # the same stream, up to float rounding: the pool warms streams in batches, and the
-        # CPU kernels may round a batch of 2 differently from a batch of 1
+        # CPU kernels may round a batch of 2 differently from a batch of 1 (tolerances.py)
         torch.testing.assert_close(
-            torch.tensor(streams[0]), torch.tensor(streams[1]), atol=1e-5, rtol=0
+            torch.tensor(streams[0]), torch.tensor(streams[1]), **STREAM_ROTATIONS
         )
         _pool_full(live, 1, 2)  # taken streams are replaced while the engine is idle
 

@@ -21,12 +21,11 @@ from websockets.sync.client import connect
 
 from tedi_core.data.bvh import write_bvh
 from tedi_core.model.checkpoint import load_model
-from tedi_server.app import create_app
 from tedi_server.frames import decode_message
-from tedi_server.settings import Settings
-from tests.server.conftest import LiveServer, make_server, run_server, tiny_conditioned_model
-from tests.synthetic import synthetic_clip
-from tests.web.browser import Chromium, Page, find_chromium
+from tests.helpers.browser import Chromium, Page, find_chromium
+from tests.helpers.models import tiny_conditioned_model
+from tests.helpers.server import LiveServer, make_server
+from tests.helpers.synthetic import synthetic_clip
 
 CHROMIUM = find_chromium()
 pytestmark = pytest.mark.skipif(
@@ -49,7 +48,8 @@ def conditioned() -> Iterator[LiveServer]:
 @pytest.fixture(scope="module")
 def bundled() -> Iterator[str]:
     """The URL of a server on the bundled default model."""
-    yield from run_server(create_app(Settings(history_s=10.0, max_lag_s=5.0), load_model()))
+    for live in make_server(load_model()):
+        yield live.url
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from tedi_core.bench.model import (
     check_targets,
 )
 from tedi_core.model.checkpoint import TediModel, load_model
-from tests.core.model.test_checkpoint import tiny_checkpoint
+from tests.helpers.checkpoints import tiny_checkpoint
 
 
 @pytest.fixture()

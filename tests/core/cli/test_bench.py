@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tedi_core.cli.bench import main
-from tests.core.model.test_checkpoint import tiny_checkpoint
+from tests.helpers.checkpoints import tiny_checkpoint
 
 REPORT_KEYS = {"gflop_per_frame", "parameters", "window", "device", "threads", "torch", "results"}
 ROW_KEYS = {

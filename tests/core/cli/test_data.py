@@ -7,7 +7,7 @@ import pytest
 
 from tedi_core.cli.data import main
 from tedi_core.data.bvh import read_bvh, write_bvh
-from tests.synthetic import synthetic_clip
+from tests.helpers.synthetic import synthetic_clip
 
 
 @pytest.fixture()

@@ -9,10 +9,9 @@ import pytest
 
 from tedi_core.cli.generate import main
 from tedi_core.data.bvh import read_bvh, write_bvh
-from tedi_core.model.checkpoint import model_payload, save_checkpoint
-from tests.core.model.test_checkpoint import tiny_checkpoint
-from tests.server.conftest import tiny_conditioned_model
-from tests.synthetic import synthetic_clip
+from tests.helpers.checkpoints import save_model, tiny_checkpoint
+from tests.helpers.models import tiny_conditioned_model
+from tests.helpers.synthetic import synthetic_clip
 
 
 def test_generate_writes_a_bvh_of_the_model_skeleton(
@@ -157,25 +156,10 @@ def test_bad_guides_and_trajectories_are_clear_errors(
     assert not (tmp_path / "x.npz").exists()
 
 
-def conditioned_checkpoint(path: Path) -> None:
-    """tests/server/conftest.py's tiny conditioned model (actions run, walk, wave; styles
-    happy, tired) as a checkpoint."""
-    model = tiny_conditioned_model()
-    payload = model_payload(
-        model.config,
-        model.skeleton,
-        model.normalizer,
-        model.network.state_dict(),
-        model.step,
-        model.metadata,
-    )
-    save_checkpoint(path, payload)
-
-
 def test_labels_and_switches_change_only_frames_sharing_the_buffer_with_them(
     tmp_path: Path,
 ) -> None:
-    conditioned_checkpoint(tmp_path / "m.pt")
+    save_model(tiny_conditioned_model(), tmp_path / "m.pt")
     walk = run_npz(tmp_path, "walk", "--action", "walk", "--style", "happy")["features"]
     switched = run_npz(
         tmp_path, "switched", "--action", "walk", "--style", "happy", "--switch", "30:run"
@@ -213,7 +197,7 @@ def test_labels_and_switches_change_only_frames_sharing_the_buffer_with_them(
 def test_bad_labels_are_clear_errors(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
 ) -> None:
-    conditioned_checkpoint(tmp_path / "m.pt")
+    save_model(tiny_conditioned_model(), tmp_path / "m.pt")
     args = ["--checkpoint", str(tmp_path / "m.pt"), "--frames", "10"]
     assert main([*args, "--out", str(tmp_path / "x.npz"), *extra]) == 2
     err = capsys.readouterr().err

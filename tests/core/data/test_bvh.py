@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import pickle
 import random
 from pathlib import Path
@@ -129,28 +128,20 @@ EXPECTED: dict[str, tuple[int | None, str]] = {
 }
 
 
-def shared_data_root() -> Path:
-    """/work/shared/data next to the repository, or $TEDI_SHARED_DATA."""
-    override = os.environ.get("TEDI_SHARED_DATA")
-    return Path(override) if override else Path(__file__).resolve().parents[4] / "shared" / "data"
-
-
-def shared_clips(folder: str, pattern: str) -> list[tuple[Path, Bvh]]:
-    root = shared_data_root() / folder
-    paths = sorted(root.glob(pattern))
+def read_clips(paths: list[Path]) -> list[tuple[Path, Bvh]]:
     if not paths:
-        pytest.skip(f"shared data absent: no {pattern} under {root} (set TEDI_SHARED_DATA)")
+        pytest.skip("shared data absent: no BVH files there (set TEDI_SHARED_DATA)")
     return [(path, read_bvh(path)) for path in paths]
 
 
 @pytest.fixture(scope="module")
-def bandai_clips() -> list[tuple[Path, Bvh]]:
-    return shared_clips("bandai-namco/dataset", "**/*.bvh")
+def bandai_clips(bandai_files: list[Path]) -> list[tuple[Path, Bvh]]:
+    return read_clips(bandai_files)
 
 
 @pytest.fixture(scope="module")
-def cmu_clips() -> list[tuple[Path, Bvh]]:
-    return shared_clips("cmu-sample/bvh", "*.bvh")
+def cmu_clips(cmu_files: list[Path]) -> list[tuple[Path, Bvh]]:
+    return read_clips(cmu_files)
 
 
 def assert_same_clip(actual: Bvh, expected: Bvh, atol: float = 0.0) -> None:

@@ -7,7 +7,7 @@ from tedi_core.data.augment import turn
 from tedi_core.data.chaining import ClipChainer, smoothed_speed, trim_still_ends
 from tedi_core.data.contacts import foot_contacts
 from tedi_core.data.features import FeatureLayout, encode
-from tests.synthetic import synthetic_clip
+from tests.helpers.synthetic import synthetic_clip
 
 
 def clip_features(frames: int, seed: int) -> tuple[torch.Tensor, object]:

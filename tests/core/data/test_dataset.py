@@ -11,7 +11,7 @@ from tedi_core.data.augment import Mirror
 from tedi_core.data.dataset import WindowDataset, count_windows, is_validation_file, load_corpus
 from tedi_core.data.features import FeatureLayout
 from tedi_core.data.normalizer import Normalizer
-from tests.synthetic import write_corpus
+from tests.helpers.synthetic import write_corpus
 
 
 @pytest.fixture()

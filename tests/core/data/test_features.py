@@ -11,7 +11,7 @@ from tedi_core.data.contacts import foot_contacts
 from tedi_core.data.features import FeatureLayout, decode, encode, joint_positions, origin_of
 from tedi_core.data.motion import Motion
 from tedi_core.data.skeleton import Skeleton
-from tests.oracles import bvh_positions_oracle
+from tests.helpers.oracles import bvh_positions_oracle
 
 
 def encoded(path: Path, fps: float | None = None) -> tuple[Motion, torch.Tensor]:

@@ -7,7 +7,7 @@ import torch
 
 from tedi_core.data.bvh import format_bvh, parse_bvh, read_bvh
 from tedi_core.data.motion import Motion
-from tests.oracles import bvh_positions_oracle
+from tests.helpers.oracles import bvh_positions_oracle
 
 
 def test_global_positions_match_an_independent_bvh_fk(

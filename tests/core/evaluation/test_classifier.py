@@ -28,7 +28,7 @@ from tedi_core.evaluation.classifier import (
     mirror_inputs,
     train_classifier,
 )
-from tests.synthetic import legged_skeleton
+from tests.helpers.synthetic import legged_skeleton
 
 FPS = 30.0
 SPEED = 100.0  # cm/s, the walk's

@@ -4,7 +4,7 @@ import torch
 
 from tedi_core.data.motion import Motion
 from tedi_core.evaluation.metrics import foot_skate, root_relative_speed, summary, window_variance
-from tests.synthetic import synthetic_clip
+from tests.helpers.synthetic import synthetic_clip
 
 
 def test_a_frozen_pose_has_zero_joint_speed_even_when_gliding() -> None:

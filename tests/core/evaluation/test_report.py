@@ -25,7 +25,7 @@ from tedi_core.evaluation.features import (
 )
 from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
 from tedi_core.evaluation.output import write_json
-from tests.core.sampling.test_sampler import make_model
+from tests.helpers.models import make_model
 
 FPS = 30.0
 # A humanoid in centimetres: the joints every metric looks for, named like the Bandai set.

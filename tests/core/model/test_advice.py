@@ -14,7 +14,7 @@ from tedi_core.model.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
-from tests.core.model.test_checkpoint import tiny_checkpoint
+from tests.helpers.checkpoints import tiny_checkpoint
 
 
 def test_a_missing_advice_is_the_plain_sampler() -> None:

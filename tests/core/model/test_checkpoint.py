@@ -6,44 +6,19 @@ from pathlib import Path
 import pytest
 import torch
 
-from tedi_core.data.normalizer import Normalizer
 from tedi_core.model.checkpoint import (
     FORMAT,
     CheckpointError,
     load_model,
-    model_payload,
     read_checkpoint,
     save_checkpoint,
 )
-from tedi_core.model.config import read_config
-from tedi_core.model.unet import Unet1D
-from tests.synthetic import synthetic_clip
+from tests.helpers.checkpoints import tiny_checkpoint
+from tests.helpers.synthetic import synthetic_clip
 
 
 class Smuggled:
     pass
-
-
-def tiny_checkpoint(path: Path) -> Unet1D:
-    skel = synthetic_clip(8, 30.0, 0).skeleton
-    model_cfg, _ = read_config(None, channels=3 + 6 * 7 + 4)
-    model_cfg = type(model_cfg)(
-        window=16,
-        frames_per_step=(1, 2),
-        unet=type(model_cfg.unet)(
-            channels=49,
-            num_levels=16,
-            width=16,
-            multipliers=(1, 2),
-            res_blocks=1,
-            level_embed_dim=32,
-            norm_groups=4,
-        ),
-    )
-    net = Unet1D(model_cfg.unet)
-    norm = Normalizer(torch.zeros(49), torch.ones(49))
-    save_checkpoint(path, model_payload(model_cfg, skel, norm, net.state_dict(), step=3))
-    return net
 
 
 def test_save_then_load_gives_identical_outputs(tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ import torch
 from tedi_core.data.features import FeatureLayout, encode
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.model.losses import TediLoss
-from tests.synthetic import synthetic_clip
+from tests.helpers.synthetic import synthetic_clip
 
 
 def batch() -> tuple[TediLoss, torch.Tensor]:

@@ -18,10 +18,8 @@ from tedi_core.model.denoiser import Denoiser
 from tedi_core.model.rootframe import HeadingFrame, heading_frame
 from tedi_core.model.schedule import NoiseSchedule
 from tedi_core.sampling.sampler import RollingSampler
-from tests.core.model.test_train import TINY, run_setup, trainer
-from tests.synthetic import synthetic_clip
-
-__all__ = ["run_setup"]  # the fixture, shared with test_train
+from tests.helpers.synthetic import synthetic_clip
+from tests.helpers.training import TINY, trainer
 
 
 class Fixed(nn.Module):

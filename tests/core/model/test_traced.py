@@ -7,8 +7,8 @@ import torch
 
 from tedi_core.model.traced import TracedNetwork
 from tedi_core.sampling.sampler import RollingSampler
-from tests.core.sampling.test_conditioning import RUN, WALK, conditioned_model, frames
-from tests.core.sampling.test_sampler import C, K, make_model
+from tests.helpers.models import RUN, WALK, C, K, conditioned_model, make_model
+from tests.helpers.sampling import frames
 
 
 @pytest.mark.parametrize("batch", [1, 3, 8])

@@ -18,43 +18,7 @@ from tedi_core.model.config import ModelConfig, TrainConfig, read_config
 from tedi_core.model.distributed import DistInfo
 from tedi_core.model.schedule import staircase
 from tedi_core.model.train import Trainer, chained_labels, lr_factor, sample_training_levels
-from tests.synthetic import write_corpus
-
-TINY = """
-[model]
-window = 16
-frames_per_step = [1, 2, 4]
-[unet]
-width = 16
-multipliers = [1, 2]
-res_blocks = 1
-level_embed_dim = 32
-norm_groups = 4
-[train]
-batch_size = 4
-warmup_steps = 2
-log_every = 2
-val_every = 4
-val_batches = 1
-val_fraction = 0.3
-"""
-
-
-@pytest.fixture()
-def run_setup(tmp_path: Path) -> tuple[Path, Path]:
-    data = write_corpus(tmp_path / "data", clips=8, fps=30.0)
-    config = tmp_path / "tiny.toml"
-    config.write_text(TINY)
-    return data, config
-
-
-def trainer(data: Path, config: Path, out: Path, **overrides: object) -> Trainer:
-    corpus = load_corpus(data, cache_dir=out.parent / "cache", progress=False)
-    model_cfg, train_cfg = read_config(config, channels=49)
-    train_cfg = TrainConfig(**{**train_cfg.to_dict(), **overrides})
-    return Trainer(
-        corpus, model_cfg, train_cfg, out, DistInfo(), torch.device("cpu"), progress=False
-    )
+from tests.helpers.training import TINY, trainer
 
 
 def test_levels_are_drawn_per_sample_from_random_and_staircase_schedules() -> None:

@@ -10,6 +10,7 @@ import torch
 
 from tedi_core.model.schedule import staircase
 from tedi_core.model.unet import LevelConditioning, Unet1D, UnetConfig
+from tests.helpers.tolerances import ONE_PASS
 
 TINY = UnetConfig(
     channels=5,
@@ -77,8 +78,9 @@ def test_batch_one_cache_broadcasts_over_streams(model: Unet1D) -> None:
         cached = model(x, cond=cond)
         uncached = model(x, levels.expand(3, 32))
         one_by_one = torch.cat([model(x[i : i + 1], levels) for i in range(3)])
-    torch.testing.assert_close(cached, uncached, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(cached, one_by_one, rtol=1e-5, atol=1e-6)
+    # the level embedding of a batch of 1 against 3, and passes of 1 against 3: up to rounding
+    torch.testing.assert_close(cached, uncached, **ONE_PASS)
+    torch.testing.assert_close(cached, one_by_one, **ONE_PASS)
 
 
 def test_cache_for_another_length_is_rejected(model: Unet1D) -> None:

@@ -10,31 +10,12 @@ import pytest
 import torch
 
 from tedi_core.data.labels import NULL, LabelError, Vocabulary
-from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.config import ModelConfig, read_config
 from tedi_core.model.unet import Unet1D
-from tedi_core.sampling.sampler import RollingSampler, Stream
-from tests.core.sampling.test_sampler import K, make_model
-from tests.synthetic import conditioned
-
-VOCAB = Vocabulary(
-    ("run", "walk", "wave-left-hand", "wave-right-hand", "walk-turn-left"), ("happy", "tired")
-)
-WALK, RUN = VOCAB.encode("walk", "happy"), VOCAB.encode("run", "tired")
-
-
-def conditioned_model() -> TediModel:
-    """A tiny conditioned network with random (trained-looking) label tables."""
-    return conditioned(make_model(), VOCAB)
-
-
-def frames(sampler: RollingSampler, stream: Stream, count: int) -> torch.Tensor:
-    out: list[torch.Tensor] = []
-    while sum(f.shape[0] for f in out) < count:
-        step = sampler.step([stream])[0]
-        if step.emitted:
-            out.append(step.frames)
-    return torch.cat(out)[:count]
+from tedi_core.sampling.sampler import RollingSampler
+from tests.helpers.models import RUN, VOCAB, WALK, K, conditioned_model, make_model
+from tests.helpers.sampling import frames
+from tests.helpers.tolerances import STREAM_FEATURES
 
 
 def test_vocabulary_ids_names_and_mirroring() -> None:
@@ -133,7 +114,8 @@ def test_a_stream_is_the_same_alone_and_in_a_mixed_batch() -> None:
         step = sampler.step(mixed)[0]
         if step.emitted:
             out.append(step.frames)
-    assert torch.equal(torch.cat(out)[:24], alone)
+    # the same up to rounding: the batch's other rows change how the kernels order their sums
+    torch.testing.assert_close(torch.cat(out)[:24], alone, **STREAM_FEATURES)
 
 
 @pytest.mark.parametrize(("s", "smoothing"), [(1, 0), (2, 0), (1, 3)])

@@ -17,7 +17,7 @@ from tedi_core.sampling.footlock import (
     lock_motion,
 )
 from tedi_core.sampling.ik import leg_chains, two_bone_ik
-from tests.synthetic import legged_skeleton, synthetic_clip
+from tests.helpers.synthetic import legged_skeleton, synthetic_clip
 
 SKEL = legged_skeleton()
 HEEL_L, TOE_L, HEEL_R, TOE_R = SKEL.foot_joints()

@@ -2,17 +2,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import pytest
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from tedi_core.data.augment import turn
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.primer import Primer
 from tedi_core.model.checkpoint import TediModel
-from tedi_core.model.schedule import NoiseSchedule
 from tedi_core.sampling.generate import generate_features
 from tedi_core.sampling.inpainting import (
     Controller,
@@ -22,32 +20,9 @@ from tedi_core.sampling.inpainting import (
     trajectory_from_json,
 )
 from tedi_core.sampling.sampler import RollingSampler, Stream
-from tests.core.sampling.test_sampler import C, ConstantDenoiser, K, make_model
+from tests.helpers.models import C, ConstantDenoiser, K, SnapDenoiser, make_model
 
 LAYOUT = make_model(ConstantDenoiser(torch.zeros(C, K))).layout
-
-
-class SnapDenoiser(nn.Module):
-    """The ideal x0 predictor for data made of a few poses far apart from one another.
-
-    Each noisy frame x_l at level l is mapped to the pose p minimising |x_l - sqrt(abar_l) p|:
-    the posterior mode of a data set of well-separated poses, returned as the pose tensor
-    itself, so frames it settles on come out bit for bit.
-    """
-
-    def __init__(self, poses: Tensor) -> None:
-        super().__init__()
-        self.poses = poses  # (P, C)
-        self.signal = NoiseSchedule(K).sqrt_alphas_cumprod  # (T,)
-
-    def embed_levels(self, levels: Tensor) -> Tensor:
-        return levels
-
-    def forward(self, x: Tensor, levels: Tensor | None = None, *, cond: Any = None) -> Tensor:
-        lv = cond if levels is None else levels  # (B or 1, K)
-        scaled = self.signal[lv][..., None, None] * self.poses  # (B, K, P, C)
-        dist = (x.transpose(1, 2)[:, :, None, :] - scaled).square().sum(-1)  # (B, K, P)
-        return self.poses[dist.argmin(-1)].transpose(1, 2)  # (B, C, K)
 
 
 def far_apart_poses(frames: int) -> Tensor:

@@ -2,56 +2,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, cast
+from typing import Any
 
 import pytest
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
-from tedi_core.data.features import FeatureLayout
-from tedi_core.data.normalizer import Normalizer
 from tedi_core.model.advice import SamplingAdvice
-from tedi_core.model.checkpoint import TediModel
-from tedi_core.model.config import ModelConfig
-from tedi_core.model.unet import Unet1D, UnetConfig
 from tedi_core.sampling.sampler import RollingSampler, smoothing_kernel
-from tests.synthetic import synthetic_clip
-
-K = 16
-C = FeatureLayout(7).channels
-
-
-class ConstantDenoiser(nn.Module):
-    """Predicts the same clean buffer whatever it sees: outputs can be worked out by hand."""
-
-    def __init__(self, target: Tensor) -> None:
-        super().__init__()
-        self.target = target  # (C, K)
-
-    def embed_levels(self, levels: Tensor) -> Tensor:
-        return levels
-
-    def forward(self, x: Tensor, levels: Tensor | None = None, *, cond: Any = None) -> Tensor:
-        return self.target.expand(x.shape[0], -1, -1).clone()
-
-
-def make_model(network: nn.Module | None = None, window: int = K) -> TediModel:
-    unet = UnetConfig(
-        channels=C,
-        num_levels=window,
-        width=16,
-        multipliers=(1, 2),
-        res_blocks=1,
-        level_embed_dim=32,
-        norm_groups=4,
-    )
-    config = ModelConfig(window=window, frames_per_step=(1, 2, 4), unet=unet, target="x0")
-    if network is None:
-        torch.manual_seed(0)
-        network = Unet1D(unet).eval()
-    skel = synthetic_clip(4, 30.0, 0).skeleton
-    norm = Normalizer(torch.zeros(C), torch.ones(C))
-    return TediModel(config, cast(Unet1D, network), skel, FeatureLayout(7), norm, 0, {})
+from tests.helpers.models import C, ConstantDenoiser, K, make_model
+from tests.helpers.tolerances import STREAM_FEATURES
 
 
 def run(sampler: RollingSampler, stream: Any, steps: int) -> list[Tensor]:
@@ -122,7 +82,8 @@ def test_a_stream_is_reproducible_whatever_else_is_in_the_batch() -> None:
         if step.emitted:
             mixed.append(step.frames)
     assert len(mixed) == len(solo) == 30 - (K - 1)
-    torch.testing.assert_close(torch.cat(mixed), torch.cat(solo), atol=1e-5, rtol=1e-5)
+    # up to rounding: the batch's size changes how the kernels order their sums
+    torch.testing.assert_close(torch.cat(mixed), torch.cat(solo), **STREAM_FEATURES)
 
 
 def test_different_seeds_give_different_streams() -> None:
@@ -190,7 +151,7 @@ def test_a_stream_gives_the_same_frames_alone_and_in_a_batch_of_8(s: int) -> Non
         step = sampler.step(batch)[0]
         if step.emitted:
             frames.append(step.frames)
-    torch.testing.assert_close(torch.cat(frames), solo, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(torch.cat(frames), solo, **STREAM_FEATURES)  # up to rounding
 
 
 def test_temperature_scales_the_posterior_noise_of_the_hot_levels_only() -> None:

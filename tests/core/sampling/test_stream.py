@@ -10,7 +10,7 @@ import torch
 
 from tedi_core.sampling.sampler import RollingSampler
 from tedi_core.sampling.stream import Stream
-from tests.server.conftest import tiny_conditioned_model
+from tests.helpers.models import tiny_conditioned_model
 
 RUN = torch.tensor([1, 2])  # action, style ids of the tiny conditioned model
 

@@ -1,0 +1,56 @@
+"""What the model knows: its skeleton, its labels and the clips usable by name.
+
+    GET /skeleton    the hierarchy clients build their rig from
+    GET /labels      the action and style names (none: an unconditioned model)
+    GET /clips       clips usable as primers and guides
+
+None needs a token: they are the same for every session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter
+
+from tedi_core.data.skeleton import CONTACT_NAMES
+from tedi_server.routes.deps import StateDep
+from tedi_server.schemas import ClipOut, JointOut, LabelsOut, SkeletonOut
+
+router = APIRouter(tags=["model"])
+
+
+@router.get("/skeleton", response_model=SkeletonOut)
+async def skeleton(state: StateDep) -> SkeletonOut:
+    """The hierarchy clients build their rig from; frames list joints in this order."""
+    skel = state.model.skeleton
+    return SkeletonOut(
+        joints=[
+            JointOut(name=n, parent=p, offset=tuple(float(v) for v in skel.offsets[j]))
+            for j, (n, p) in enumerate(zip(skel.names, skel.parents, strict=True))
+        ],
+        root=skel.root,
+        fps=state.model.config.fps,
+        frames_per_step=sorted(state.engine.samplers),
+        contacts=list(CONTACT_NAMES),
+    )
+
+
+@router.get("/labels", response_model=LabelsOut)
+async def model_labels(state: StateDep) -> LabelsOut:
+    """The action and style names the model knows (none: it takes no labels)."""
+    engine, vocab = state.engine, state.model.config.vocabulary
+    return LabelsOut(
+        conditioned=engine.conditioned,
+        actions=list(vocab.actions),
+        styles=list(vocab.styles),
+        guidance=engine.samplers[min(engine.samplers)].guidance,
+    )
+
+
+@router.get("/clips", response_model=list[ClipOut])
+async def clips(state: StateDep) -> list[ClipOut]:
+    """Clips usable by name as primers and guides."""
+    fps = state.model.config.fps
+    listing = await asyncio.to_thread(state.clips.listing)
+    return [ClipOut(name=e.name, frames=n, seconds=n / fps, source=e.source) for e, n in listing]

@@ -1,0 +1,216 @@
+"""What one server holds: its settings, model, engine, clip library and metrics, and the
+operations on them that requests share (creating, adding, restoring and closing sessions).
+
+Requests that change a stream run their work under the engine's lock in a worker thread
+(`run_locked`, `run_on`), so the event loop never waits on the model. Behind a load balancer
+(TEDI_REPLICA) session ids carry the replica's tag, and a draining replica refuses new
+sessions while it hands its own to another (drain.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from torch import Tensor
+
+from tedi_core.data.primer import Primer
+from tedi_core.model.checkpoint import TediModel
+from tedi_core.sampling.inpainting import Controller
+from tedi_core.sampling.sampler import Stream
+from tedi_server import labels, snapshot
+from tedi_server.clips import ClipLibrary
+from tedi_server.engine import Engine
+from tedi_server.errors import ApiError
+from tedi_server.inputs import motion_features
+from tedi_server.metrics import Metrics
+from tedi_server.origins import OriginPolicy
+from tedi_server.schemas import CreateSession, Health, MotionInput, SessionCreated
+from tedi_server.session import Session, history_frames, new_session_id
+from tedi_server.settings import Settings
+
+log = logging.getLogger("tedi_server")
+T = TypeVar("T")
+
+
+@dataclass(eq=False)
+class ServerState:
+    settings: Settings
+    model: TediModel
+    engine: Engine
+    clips: ClipLibrary
+    metrics: Metrics
+    draining: bool = False  # set by POST /admin/drain: no new sessions (drain.py)
+    moving: set[str] = field(default_factory=set)  # ids being handed to another replica
+    moved: set[str] = field(default_factory=set)  # ids handed over (their watchers get 1012)
+    origins: OriginPolicy = field(init=False)  # who may open a stream (TEDI_ORIGINS)
+
+    def __post_init__(self) -> None:
+        self.origins = OriginPolicy.parse(self.settings.origins)
+
+    def token_ok(self, session: Session, token: str) -> bool:
+        return hmac.compare_digest(session.token.encode(), token.encode())
+
+    # -- the engine lock ----------------------------------------------------------------------
+    async def run_locked(self, fn: Callable[[], T]) -> T:
+        """Run `fn` under the engine lock in a worker thread (it waits for the current tick)."""
+        return await asyncio.to_thread(self.engine.locked, fn)
+
+    async def run_on(self, session: Session, fn: Callable[[], T]) -> T:
+        """`run_locked` for a change to `session`, refused if it left the engine meanwhile
+        (deleted, expired, or frozen for a move: a change then would miss its snapshot)."""
+
+        def guarded() -> T:
+            if self.engine.sessions.get(session.id) is not session:
+                raise self.gone(session.id)
+            return fn()
+
+        return await self.run_locked(guarded)
+
+    def gone(self, session_id: str) -> ApiError:
+        """The error for a session this replica does not serve now."""
+        if session_id in self.moving:
+            return ApiError(503, f"session {session_id} is moving to another replica; retry")
+        return ApiError(404, f"unknown session {session_id}")
+
+    # -- new sessions -------------------------------------------------------------------------
+    def history(self, fps: float) -> int:
+        return history_frames(self.settings.history_s, fps)
+
+    def new_id(self) -> str:
+        tag = self.settings.replica
+        return new_session_id() if tag is None else f"{tag}-{new_session_id()}"
+
+    def check_capacity(self) -> None:
+        limit = self.settings.max_sessions
+        if len(self.engine.sessions) >= limit:
+            raise ApiError(429, f"the server is at capacity ({limit} sessions)")
+
+    async def motion(self, given: MotionInput, max_frames: int, what: str) -> tuple[Primer, str]:
+        """A primer's or guide's features and display name, read in a worker thread."""
+        return await asyncio.to_thread(
+            motion_features, given, self.model, self.clips, max_frames, what
+        )
+
+    def new_stream(
+        self,
+        seed: int,
+        s: int,
+        primer: Primer | None,
+        ids: Tensor | None = None,
+        guidance: float | None = None,
+    ) -> tuple[Stream, Controller]:
+        # On the loop: a start allocates one buffer and pins at most K primer frames (about a
+        # millisecond); a worker thread would cost more in GIL hand-offs while the engine runs.
+        try:
+            return self.engine.new_stream(seed, s, primer, ids, guidance)
+        except ValueError as err:  # a primer the sampler cannot start from
+            raise ApiError(422, f"primer refused: {err}") from err
+
+    async def start(self, body: CreateSession, session_id: str) -> Session:
+        """A new session from a cold start or a primer, from the pool when it can be."""
+        engine, fps = self.engine, self.model.config.fps
+        if body.frames_per_step not in engine.samplers:
+            raise ApiError(
+                422,
+                f"frames_per_step must be one of {sorted(engine.samplers)} "
+                f"(as trained), got {body.frames_per_step}",
+            )
+        seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
+        ids = labels.start_labels(self.model, body.action, body.style, body.guidance)
+        primer, name = None, None
+        if body.primer is not None:
+            primer, name = await self.motion(body.primer, self.settings.max_primer_frames, "primer")
+        pooled = (
+            engine.take_warm(body.frames_per_step, ids, body.guidance)
+            if body.seed is None and primer is None
+            else None
+        )
+        if pooled is not None:
+            seed, stream, controller = pooled
+        else:
+            stream, controller = self.new_stream(
+                seed, body.frames_per_step, primer, ids, body.guidance
+            )
+        return Session(
+            session_id,
+            seed,
+            body.frames_per_step,
+            fps,
+            stream,
+            controller,
+            self.history(fps),
+            primer_name=name,
+            foot_lock=engine.new_foot_lock(),
+        )
+
+    def restore(self, data: dict[str, Any], session_id: str) -> Session:
+        """A session continuing a snapshot (snapshot.py); 422 when it does not fit."""
+        s = data.get("frames_per_step")
+        if s not in self.engine.samplers:
+            raise ApiError(422, f"snapshot frames_per_step {s!r} is not one of this model's")
+        fps = self.model.config.fps
+        try:
+            session = snapshot.restore(
+                data, self.model, self.engine.samplers[s], session_id, self.history(fps)
+            )
+            session.foot_lock = self.engine.new_foot_lock(data.get("foot_lock"))
+        except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
+            raise ApiError(422, f"snapshot refused: {err}") from err
+        return session
+
+    def add(self, session: Session) -> SessionCreated:
+        self.engine.add(session)
+        self.metrics.sessions.set(len(self.engine.sessions))
+        self.metrics.sessions_created.inc()
+        return SessionCreated(
+            id=session.id,
+            token=session.token,
+            seed=session.seed,
+            fps=session.fps,
+            frames_per_step=session.s,
+            next_seq=session.next_seq,
+            stream=f"/sessions/{session.id}/stream",
+        )
+
+    # -- ending sessions ----------------------------------------------------------------------
+    def close(self, session_id: str) -> None:
+        """End a session (deleted, expired or at shutdown): its watchers are told at once."""
+        session = self.engine.remove(session_id)
+        if session is not None:
+            session.notify()
+            self.metrics.sessions.set(len(self.engine.sessions))
+
+    async def expire_idle(self) -> None:
+        """Close sessions idle for TEDI_SESSION_TTL_S, forever (a task of the app's lifespan)."""
+        ttl = self.settings.session_ttl_s
+        while True:
+            await asyncio.sleep(min(5.0, ttl / 4))
+            for session in list(self.engine.sessions.values()):
+                if session.idle_for() > ttl:
+                    log.info("session %s expired after %.0f s idle", session.id, ttl)
+                    self.close(session.id)
+                    self.metrics.sessions_expired.inc()
+
+    # -- the server ---------------------------------------------------------------------------
+    def health(self) -> Health:
+        ok = self.engine.alive()
+        return Health(
+            status="draining" if self.draining else "ok" if ok else "degraded",
+            sessions=len(self.engine.sessions),
+            model_step=self.model.step,
+            device=str(self.engine.device),
+        )
+
+    def refresh_metrics(self) -> None:
+        """Set the gauges read from the sessions (just before the metrics are rendered)."""
+        live = list(self.engine.sessions.values())
+        self.metrics.sessions.set(len(live))
+        self.metrics.lookahead.set(sum(x.lookahead() for x in live))
+        lags = [x.next_seq - c.cursor for x in live for c in list(x.clients.values())]
+        self.metrics.client_lag.set(max(lags, default=0))

@@ -1,0 +1,78 @@
+"""What labelled streams are read against, from the real clips: their pace and their jerk.
+
+Per action, the median over real clips of their mean root-relative joint speed (how much the
+body moves, metrics.root_relative_speed) and of their mean root speed over the ground
+(`root_speed`: how fast it travels); per style, that joint-speed median of its walks; and real
+jerk, its 95th percentile and the median peak of windows as long as a label switch's transition
+(switching.py). Speeds are in skeleton sizes per second, jerk in sizes/s^3.
+"""
+
+from __future__ import annotations
+
+import statistics
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from tedi_core.data.dataset import Corpus, load_corpus
+from tedi_core.data.features import decode_motion
+from tedi_core.data.labels import ACTION_KEY, STYLE_KEY
+from tedi_core.data.motion import Motion, root_relative_speed
+from tedi_core.evaluation.metrics import jerk
+
+MIN_FRAMES = 60  # shorter clips are left out (as the collapse reference does)
+
+
+def root_speed(motion: Motion) -> Tensor:
+    """(N - 1,) horizontal speed of the root, sizes/s."""
+    xz = motion.root_positions[:, [0, 2]].double()
+    return (xz[1:] - xz[:-1]).norm(dim=1) * motion.fps / motion.skeleton.size()
+
+
+class RealReference(NamedTuple):
+    """What generated streams are compared with, from the real clips (see `real_reference`)."""
+
+    medians: dict[str, float]  # per action: median of the clips' mean root-relative joint speed
+    roots: dict[str, float]  # per action: median of the clips' mean root (ground) speed
+    jerk: dict[str, float]  # "p95" and "window_peak_median", sizes/s^3
+    walk_styles: dict[str, float]  # per style: the joint-speed median of its walk clips
+
+
+def real_reference(corpus: Corpus, span: int) -> RealReference:
+    """The reference of every clip of `corpus` of at least MIN_FRAMES frames; the jerk
+    windows are `span` frames long (what a transition's peak jerk compares with)."""
+    per_action: dict[str, list[float]] = {}
+    per_action_root: dict[str, list[float]] = {}
+    walk_styles: dict[str, list[float]] = {}
+    jerks: list[Tensor] = []
+    peaks: list[float] = []
+    for clip, feats in zip(corpus.clips, corpus.features, strict=True):
+        if feats.shape[0] < MIN_FRAMES:
+            continue
+        motion = decode_motion(feats.double(), corpus.skeleton, corpus.fps)
+        action = clip.labels.get(ACTION_KEY, "")
+        speed = float(root_relative_speed(motion).mean())
+        per_action.setdefault(action, []).append(speed)
+        if action == "walk":
+            walk_styles.setdefault(clip.labels.get(STYLE_KEY, ""), []).append(speed)
+        per_action_root.setdefault(action, []).append(float(root_speed(motion).mean()))
+        j = jerk(motion).double()
+        jerks.append(j)
+        peaks += [float(j[i : i + span].max()) for i in range(0, j.numel() - span + 1, span)]
+    if not jerks:
+        raise ValueError(f"no clip of the corpus has {MIN_FRAMES} frames or more")
+    return RealReference(
+        medians={a: statistics.median(v) for a, v in per_action.items()},
+        roots={a: statistics.median(v) for a, v in per_action_root.items()},
+        jerk={
+            "p95": float(torch.quantile(torch.cat(jerks), 0.95)),
+            "window_peak_median": statistics.median(peaks),
+        },
+        walk_styles={st: statistics.median(v) for st, v in walk_styles.items()},
+    )
+
+
+def real_speeds(data: str, fps: float, span: int) -> RealReference:
+    """`real_reference` of the data folder's clips, loaded (or read from the cache) at `fps`."""
+    return real_reference(load_corpus(data, fps=fps, progress=False), span)
