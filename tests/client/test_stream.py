@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from websockets.sync.client import connect
 
 from tedi_client import (
     AsyncClient,
@@ -24,7 +23,7 @@ from tedi_client import (
 from tedi_core.data.bvh import read_bvh
 from tedi_server.frames import decode_message
 from tests.helpers.proxy import DropProxy
-from tests.helpers.server import LiveServer, make_server
+from tests.helpers.server import LiveServer, connect, make_server
 
 
 def seqs(frames: list[Frame]) -> list[int]:

@@ -7,9 +7,9 @@ import time
 
 import httpx
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
 
 from tedi_server.frames import decode_message
+from tests.helpers.server import connect
 
 
 class Watcher(threading.Thread):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Iterator
@@ -11,6 +12,8 @@ from typing import Any
 import httpx
 import uvicorn
 from fastapi import FastAPI
+from websockets.exceptions import ConnectionClosed
+from websockets.sync import client
 from websockets.sync.client import ClientConnection
 
 from tedi_core.model.checkpoint import TediModel
@@ -71,6 +74,35 @@ def make_server(model: TediModel | None = None, **settings: Any) -> Iterator[Liv
     for url in run_server(app):
         with httpx.Client(base_url=url, timeout=10) as http:
             yield LiveServer(url, app, http)
+
+
+def connect(url: str, **kwargs: Any) -> Closing:
+    """websockets' sync connect (refused at once, as it is), closed on exit while reading on.
+
+    The client stops reading the socket while its queue of unread messages is full, so a
+    plain close with frames still arriving waits for the server's close frame behind them until
+    close_timeout (10 s); reading and dropping them meanwhile lets the close through at once
+    (as tedi_client's stream does). A test that must not read (a slow reader) still does not:
+    this only happens on exit."""
+    opening = client.connect(url, **kwargs)
+    return Closing(opening, opening.__enter__())
+
+
+class Closing:
+    def __init__(self, opening: Any, ws: ClientConnection) -> None:
+        self.opening, self.ws = opening, ws
+
+    def __enter__(self) -> ClientConnection:
+        return self.ws
+
+    def __exit__(self, *exc: object) -> None:
+        closer = threading.Thread(target=self.ws.close)
+        closer.start()
+        with contextlib.suppress(ConnectionClosed, TimeoutError):
+            while closer.is_alive():
+                self.ws.recv(timeout=0.1)
+        closer.join()
+        self.opening.__exit__(None, None, None)
 
 
 def frames(ws: ClientConnection, n: int) -> list[dict[str, Any]]:

@@ -6,9 +6,8 @@ import json
 import time
 
 import pytest
-from websockets.sync.client import connect
 
-from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.server import LiveServer, connect, error, frames, hello, make_server
 from tests.helpers.synthetic import clip_bvh
 
 

@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import ClientConnection, connect
+from websockets.sync.client import ClientConnection
 
 from tedi_server.frames import decode_message
-from tests.helpers.server import LiveServer, frames, make_server
+from tests.helpers.server import LiveServer, connect, frames, make_server
 
 KEY = "k" * 24
 

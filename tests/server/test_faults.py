@@ -13,11 +13,10 @@ from typing import Any
 
 import pytest
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
 
 from tedi_core.sampling.sampler import RollingSampler
 from tests.helpers.probes import HealthProbe, Watcher
-from tests.helpers.server import LiveServer, frames, hello, make_server
+from tests.helpers.server import LiveServer, connect, frames, hello, make_server
 
 
 @pytest.fixture

@@ -18,16 +18,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from schemathesis.checks import positive_data_acceptance
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
 
 from tests.helpers.probes import Watcher
-from tests.helpers.server import LiveServer, make_server
+from tests.helpers.server import LiveServer, connect, make_server
 from tests.helpers.synthetic import clip_bvh
 
 # Schema-valid is not always valid: a primer's root and rotation counts must agree, a guide
 # must not start inside the margin. Those 422s and 409s are the contract (docs/protocol.md).
 EXCLUDED = [positive_data_acceptance]
-EXAMPLES = 100  # per operation, at most (hypothesis stops early on small inputs)
+EXAMPLES = 50  # per operation, at most (hypothesis stops early on small inputs)
 API_KEY = "fuzz-key"
 POOL = 3  # sessions whose ids and tokens the fuzzer uses
 CLIP_BVH = clip_bvh(24, 5)

@@ -11,13 +11,12 @@ from typing import Any
 import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import connect
 
 from tedi_server.origins import OriginPolicy
 from tedi_server.process import ServerProcess
 from tests.helpers.checkpoints import save_model
 from tests.helpers.models import tiny_model
-from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.server import LiveServer, connect, error, frames, hello, make_server
 from tests.helpers.synthetic import clip_bvh
 
 KEY = "the-api-key"

@@ -10,11 +10,10 @@ from typing import Any
 
 import pytest
 import torch
-from websockets.sync.client import connect
 
 from tedi_core.sampling.sampler import RollingSampler
 from tests.helpers.models import K, tiny_conditioned_model
-from tests.helpers.server import LiveServer, error, frames, hello, make_server
+from tests.helpers.server import LiveServer, connect, error, frames, hello, make_server
 from tests.helpers.synthetic import clip_bvh
 
 

@@ -25,7 +25,6 @@ from typing import Any
 import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
 
 from tedi_server.cli import drain_main
 from tedi_server.frames import decode_message
@@ -33,6 +32,7 @@ from tedi_server.process import free_port
 from tests.helpers.checkpoints import save_model
 from tests.helpers.models import tiny_model
 from tests.helpers.paths import REPO
+from tests.helpers.server import connect
 
 pytestmark = pytest.mark.nginx
 

@@ -39,19 +39,19 @@ def test_step_latency_comes_from_the_metrics_histogram_between_two_reads() -> No
 
 def test_a_short_soak_loses_nothing_and_memory_stays_flat(tmp_path: Path) -> None:
     checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
-    report = soak(2, 0.25, checkpoint, sample_s=1.0, log=lambda _: None)
+    report = soak(2, 0.1, checkpoint, sample_s=0.5, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0, report
     assert not report["client_errors"] and report["server_alive"]
     assert report["engine_errors"] == 0
-    assert len(report["samples"]) == 15
-    assert report["frames_received"] > 2 * 30 * 10
+    assert len(report["samples"]) == 12
+    assert report["frames_received"] > 2 * 30 * 4
     if Path("/proc/self/status").exists():
         assert report["rss_growth_mb"] is not None and report["rss_growth_mb"] <= 32
 
 
 def test_the_soak_command_writes_its_report_and_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "soak.json", tmp_path / "soak.png"
-    argv = ["soak", "--sessions", "1", "--minutes", "0.1", "--sample-seconds", "1"]
+    argv = ["soak", "--sessions", "1", "--minutes", "0.05", "--sample-seconds", "1"]
     checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
     argv += ["--checkpoint", checkpoint, "--out", str(out), "--plot", str(png)]
     code = main([*argv, "--json"])

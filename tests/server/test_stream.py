@@ -11,7 +11,6 @@ import httpx
 import pytest
 import torch
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import connect
 
 from tedi_core.data.bvh import format_bvh
 from tedi_core.data.motion import Motion
@@ -23,7 +22,7 @@ from tedi_server.app import create_app
 from tedi_server.frames import decode_frames, decode_message
 from tedi_server.settings import Settings
 from tests.helpers.models import SnapDenoiser, tiny_model
-from tests.helpers.server import LiveServer, frames, hello, make_server, run_server
+from tests.helpers.server import LiveServer, connect, frames, hello, make_server, run_server
 from tests.helpers.synthetic import legged_skeleton, synthetic_clip
 
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 import time
 
 import torch
-from websockets.sync.client import connect
 
 from tests.helpers.models import tiny_conditioned_model
-from tests.helpers.server import LiveServer, frames, hello, make_server
+from tests.helpers.server import LiveServer, connect, frames, hello, make_server
 from tests.helpers.tolerances import STREAM_ROTATIONS
 
 

@@ -17,14 +17,13 @@ from pathlib import Path
 import httpx
 import pytest
 from PIL import Image, ImageChops
-from websockets.sync.client import connect
 
 from tedi_core.data.bvh import write_bvh
 from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
 from tests.helpers.browser import Chromium, Page, find_chromium
 from tests.helpers.models import tiny_conditioned_model
-from tests.helpers.server import LiveServer, make_server
+from tests.helpers.server import LiveServer, connect, make_server
 from tests.helpers.synthetic import synthetic_clip
 
 CHROMIUM = find_chromium()

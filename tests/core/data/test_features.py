@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tedi_core.data.bvh import read_bvh
+from tedi_core.data.bvh import Bvh, read_bvh
 from tedi_core.data.contacts import foot_contacts
 from tedi_core.data.features import FeatureLayout, decode, encode, joint_positions, origin_of
 from tedi_core.data.motion import Motion
@@ -15,7 +15,11 @@ from tests.helpers.oracles import bvh_positions_oracle
 
 
 def encoded(path: Path, fps: float | None = None) -> tuple[Motion, torch.Tensor]:
-    motion = Motion.from_bvh(read_bvh(path))
+    return encoded_bvh(read_bvh(path), fps)
+
+
+def encoded_bvh(bvh: Bvh, fps: float | None = None) -> tuple[Motion, torch.Tensor]:
+    motion = Motion.from_bvh(bvh)
     if fps is not None:
         motion = motion.resample(fps)
     contacts = foot_contacts(motion.global_positions(), motion.skeleton, motion.fps)
@@ -41,12 +45,12 @@ def test_channel_names_cover_every_channel(bandai_files: list[Path]) -> None:
 
 
 def _assert_round_trip(path: Path, fps: float | None = None) -> None:
-    motion, feats = encoded(path, fps)
-    reference = (
-        motion.global_positions()
-        if fps is not None
-        else torch.from_numpy(bvh_positions_oracle(read_bvh(path)))
-    )
+    bvh = read_bvh(path)  # parsed once for the encoding and the oracle
+    motion, feats = encoded_bvh(bvh, fps)
+    if fps is None:
+        reference = torch.from_numpy(bvh_positions_oracle(bvh))
+    else:
+        reference = motion.global_positions()
     positions = joint_positions(feats, motion.skeleton, origin_of(motion, feats))
     body = motion.skeleton.body_joints()  # a carrier joint above the hips is not a body part
     err = (positions - reference)[:, body].norm(dim=-1)  # (N, J)
