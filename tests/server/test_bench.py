@@ -30,7 +30,7 @@ def test_rss_is_read_from_proc_and_its_peak_is_sampled() -> None:
 
 def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) -> None:
     path = save_model(tiny_model(), tmp_path / "tiny.pt")
-    report = bench_server(2, 1.0, path, threads=1, fast_seconds=1.0, log=lambda _: None)
+    report = bench_server(2, 0.5, path, threads=1, fast_seconds=0.5, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0
     assert report["traced"] is True  # TEDI_TRACE's default, in the server and the raw sampler
     assert len(report["overhead_rounds"]) == 5
