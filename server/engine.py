@@ -56,6 +56,7 @@ from torch import Tensor
 from tedi_core.data.primer import Primer
 from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
+from tedi_core.model.traced import TracedNetwork
 from tedi_core.sampling.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.sampling.inpainting import Controller
 from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream
@@ -88,8 +89,10 @@ class Engine:
         self.lookahead = lookahead
         self.foot_lock = foot_lock  # None: streams go out as generated
         self.conditioned = model.config.unet.conditioned  # frames carry their labels
+        # one trace of the network for every frames-per-step: made once, at start
+        trace = TracedNetwork(model.network.to(self.device)) if traced else False
         self.samplers = {
-            s: RollingSampler(model, s, device=self.device, precision=precision, traced=traced)
+            s: RollingSampler(model, s, device=self.device, precision=precision, traced=trace)
             for s in model.config.frames_per_step
         }
         k = model.config.window

@@ -42,7 +42,8 @@ alone and in any batch, and across servers for snapshots.
 Tracing. `traced=True` runs the network's steady and guided passes as a TorchScript trace
 (tedi_core/model/traced.py): the same x0 (bit for bit in float32), but the whole forward pass
 runs with the GIL released, so a server's other threads no longer stall the engine between
-kernels.
+kernels. `traced` may also be a TracedNetwork of the model's network: samplers of several
+frames-per-step then share it and its traces (they call it with the same shapes).
 
 Labels. With a conditioned model every buffer position carries an action id and a style id
 (Stream.labels (2, K); 0 is "no label", tedi_core/data/labels.py). A frame gets its labels when
@@ -125,7 +126,7 @@ class RollingSampler:
         smoothing_cutoff: float | None = None,
         precision: Precision = "float32",
         guidance: float | None = None,
-        traced: bool = False,
+        traced: bool | TracedNetwork = False,
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -145,9 +146,12 @@ class RollingSampler:
         self.conditioned = model.config.unet.conditioned
         self._label_conds: OrderedDict[bytes, LevelConditioning] = OrderedDict()
         # the network as a TorchScript trace (model/traced.py); a test's module runs eagerly
-        self.traced = traced and isinstance(self.network, Unet1D)
+        if isinstance(traced, TracedNetwork) and traced.network is not self.network:
+            raise ValueError("a shared TracedNetwork must wrap this model's network")
+        self.traced = bool(traced) and isinstance(self.network, Unet1D)
+        trace = traced if isinstance(traced, TracedNetwork) else TracedNetwork(self.network)
         self.denoiser = Denoiser(
-            TracedNetwork(self.network) if self.traced else self.network,
+            trace if self.traced else self.network,
             self.schedule,
             model.config.target,
             model.config.skip_power,

@@ -73,3 +73,20 @@ def test_a_traced_conditioned_sampler_gives_the_eager_guided_streams() -> None:
         frames(sampler, stream, 10)
         sampler.set_labels(stream, RUN)
     assert torch.equal(frames(eager, switched[0], 20), frames(traced, switched[1], 20))
+
+
+def test_samplers_of_every_step_size_share_one_trace() -> None:
+    """The engine traces its network once for all frames-per-step: the shared trace serves each
+    sampler as its own trace would, and is made once."""
+    model = make_model()
+    shared = TracedNetwork(model.network)
+    samplers = {s: RollingSampler(model, s, traced=shared) for s in (1, 2, 4)}
+    for sampler in samplers.values():
+        sampler.prepare()
+    assert len(shared._traces) == 1
+    for s, sampler in samplers.items():
+        alone = RollingSampler(model, s, traced=True)
+        assert torch.equal(frames(sampler, sampler.start(5), 24), frames(alone, alone.start(5), 24))
+    assert len(shared._traces) == 1
+    with pytest.raises(ValueError, match="must wrap this model's network"):
+        RollingSampler(make_model(), 1, traced=shared)
