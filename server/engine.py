@@ -33,7 +33,7 @@ A pooled stream is the stream a session created with its seed would have, up to 
 (the pool warms streams in batches, and the CPU kernels may round a batch differently from a
 single stream), so the seed a session reports still reproduces its (unlabelled) motion.
 
-Isolation. A batched step that raises puts every stream back as it was (Stream.copy and
+Isolation. A batched step that raises puts every stream back as it was (Stream.save and
 restore) and steps each alone, so one failing stream costs the others one retry. The measured
 overheads of decoding, tracing and the pool are in docs/reliability.md.
 """
@@ -321,7 +321,7 @@ class Engine:
 
         A session failing alone MAX_FAILURES times in a row is closed (Session.error)."""
         sampler = self.samplers[s]
-        saved = [x.stream.copy() for x in batch]
+        saved = [x.stream.save() for x in batch]
         started = time.perf_counter()
         try:
             outputs = sampler.step([x.stream for x in batch])
@@ -338,7 +338,7 @@ class Engine:
         return [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
 
     def _step_alone(self, sampler: RollingSampler, x: Session) -> tuple[Session, StepOutput] | None:
-        saved = x.stream.copy()
+        saved = x.stream.save()
         try:
             out = sampler.step([x.stream])[0]
         except Exception as err:

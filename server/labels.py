@@ -152,12 +152,3 @@ def carry(
     for frame, ids in later:
         sampler.set_labels(new, ids, old_offset + frame - new_offset)
 
-
-def check_ids(model: TediModel, ids: Tensor, what: str) -> None:
-    """ValueError unless (2, ...) `ids` are ids the model knows (0: no label)."""
-    unet = model.config.unet
-    if ids.ndim < 1 or ids.shape[0] != 2:
-        raise ValueError(f"{what} must hold two rows of ids (action, style)")
-    for row, limit in enumerate((unet.num_actions, unet.num_styles)):
-        if bool((ids[row] < 0).any()) or bool((ids[row] > limit).any()):
-            raise ValueError(f"{what} row {row} holds ids outside [0, {limit}]")

@@ -23,7 +23,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["ACTION_KEY", "NULL", "STYLE_KEY", "LabelError", "Vocabulary"]
+__all__ = ["ACTION_KEY", "NULL", "STYLE_KEY", "LabelError", "Vocabulary", "check_ids"]
 
 NULL = 0  # the id of "no label", in both rows
 ACTION_KEY = "content"  # the data's label key that names the action
@@ -35,6 +35,20 @@ _SIDE = re.compile(r"\b(left|right)\b")
 
 class LabelError(ValueError):
     """A label the model does not know (the message lists those it does)."""
+
+
+def check_ids(ids: Tensor, num_actions: int, num_styles: int, what: str) -> None:
+    """ValueError unless (2, ...) `ids` hold action ids in [0, num_actions] (row 0) and style
+    ids in [0, num_styles] (row 1); NULL is "no label"."""
+    if ids.ndim < 1 or ids.shape[0] != 2:
+        raise ValueError(f"{what} must hold two rows of ids (action, style)")
+    for row, limit in enumerate((num_actions, num_styles)):
+        bad = ids[row][(ids[row] < 0) | (ids[row] > limit)]
+        if bad.numel():
+            raise ValueError(
+                f"{what} row {row} holds ids outside [0, {limit}]: {int(bad[0])} is not in "
+                f"the model's {KINDS[row]} vocabulary"
+            )
 
 
 @dataclass(frozen=True)

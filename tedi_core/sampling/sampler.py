@@ -79,15 +79,16 @@ Starting. A stream never emits a frame the model has not fully denoised:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
-from tedi_core.data.labels import NULL
+from tedi_core.data.labels import NULL, check_ids
 from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.denoiser import Denoiser
@@ -149,28 +150,35 @@ class RollingSampler:
         if isinstance(traced, TracedNetwork) and traced.network is not self.network:
             raise ValueError("a shared TracedNetwork must wrap this model's network")
         self.traced = bool(traced) and isinstance(self.network, Unet1D)
-        trace = traced if isinstance(traced, TracedNetwork) else TracedNetwork(self.network)
+        net: nn.Module = self.network
+        if self.traced:
+            net = traced if isinstance(traced, TracedNetwork) else TracedNetwork(self.network)
         self.denoiser = Denoiser(
-            trace if self.traced else self.network,
+            net,
             self.schedule,
             model.config.target,
             model.config.skip_power,
             heading_frame(model.config.root_frame, model.skeleton, model.layout, model.normalizer),
         )
-        advice = model.advice
-        self.guidance = check_guidance(advice.guidance if guidance is None else float(guidance))
-        self.temperature = float(advice.temperature if temperature is None else temperature)
-        self.hot_from = int(advice.hot_from if hot_from is None else hot_from)
-        if not self.temperature > 0:
-            raise ValueError(f"temperature must be positive, got {self.temperature}")
+        # the checkpoint's advice with the options given here; SamplingAdvice checks them
+        options = (
+            ("temperature", temperature),
+            ("hot_from", hot_from),
+            ("smoothing", smoothing),
+            ("guidance", guidance),
+        )
+        given: dict[str, Any] = {k: v for k, v in options if v is not None}
+        if smoothing_cutoff is not None:
+            given["smoothing_cutoff"] = float(smoothing_cutoff) or None  # 0: the Gaussian
+        advice = dataclasses.replace(model.advice, **given)
+        self.guidance, self.temperature = float(advice.guidance), float(advice.temperature)
+        self.hot_from, self.smoothing = int(advice.hot_from), int(advice.smoothing)
+        self.smoothing_cutoff = advice.smoothing_cutoff
         scale = torch.ones(self.k, device=self.device)  # per target level
         scale[max(0, self.hot_from) :] = self.temperature
         self.noise_scale = scale
-        self.smoothing = int(advice.smoothing if smoothing is None else smoothing)
-        if not 0 <= self.smoothing <= self.k - self.s:
+        if self.smoothing > self.k - self.s:
             raise ValueError(f"smoothing must lie in [0, {self.k - self.s}], got {self.smoothing}")
-        cutoff = advice.smoothing_cutoff if smoothing_cutoff is None else smoothing_cutoff
-        self.smoothing_cutoff = float(cutoff) if cutoff else None  # 0 or none: the Gaussian
         self.kernel = smoothing_kernel(self.smoothing, self.smoothing_cutoff, model.config.fps).to(
             self.device
         )  # (2 w + 1,)
@@ -281,18 +289,17 @@ class RollingSampler:
         base = stream.label_base
         if tuple(stream.labels.shape) != (2, self.k) or base is None or tuple(base.shape) != (2,):
             raise ValueError(f"stream labels must be (2, {self.k}) and label_base (2,)")
-        limits = (self.model.config.unet.num_actions, self.model.config.unet.num_styles)
         top = stream.head + self.k
-        for what, ids in (
-            ("labels", stream.labels),
-            ("label_base", base),
-            *(("label_plan", v) for v in stream.label_plan.values()),
-        ):
-            for row, limit in enumerate(limits):
-                if bool((ids[row] < 0).any()) or bool((ids[row] > limit).any()):
-                    raise ValueError(f"stream {what} row {row} holds ids outside [0, {limit}]")
+        self._check_ids(stream.labels, "stream labels")
+        self._check_ids(base, "stream label_base")
+        for ids in stream.label_plan.values():
+            self._check_ids(ids, "stream label_plan")
         if any(frame < top for frame in stream.label_plan):
             raise ValueError(f"stream label_plan frames must lie beyond the buffer (>= {top})")
+
+    def _check_ids(self, ids: Tensor, what: str) -> None:
+        unet = self.model.config.unet
+        check_ids(ids, unet.num_actions, unet.num_styles, what)
 
     def warmup_steps(self, stream: Stream) -> int:
         """Steps before the stream's first emitted frame (0 once it is streaming)."""
@@ -338,10 +345,7 @@ class RollingSampler:
         if not self.conditioned:
             raise ValueError("this model was trained without labels")
         ids = torch.as_tensor(labels, dtype=torch.long, device=self.device).reshape(2)
-        limits = (self.model.config.unet.num_actions, self.model.config.unet.num_styles)
-        for row, limit in enumerate(limits):
-            if not 0 <= int(ids[row]) <= limit:
-                raise ValueError(f"label id {int(ids[row])} of row {row} is not in [0, {limit}]")
+        self._check_ids(ids, "labels")
         top = stream.head + self.k  # the next frame to be pushed
         n = top if frame is None else int(frame)
         if n < stream.head:

@@ -1,21 +1,20 @@
 """One stream's state: the rolling buffer and everything that decides its next frames.
 
 A Stream is what RollingSampler.step() reads and replaces. This module is its one definition,
-with the two things done to a whole stream outside the sampler: a cheap copy to put back when
-a batched step fails (`copy`/`restore`), and plain JSON to move it to another server
-(`to_json`/`from_json`, the "stream" part of a session snapshot). Both go field by field over
-the dataclass, so a field added here is carried by both.
+with the two things done to a whole stream outside the sampler: a cheap save to put back when
+a batched step fails (`save`/`restore`), and plain JSON to move it to another server
+(`to_json`/`from_json`, the "stream" part of a session snapshot). A save takes every field, so
+a field added here is carried by it; the JSON's tests check it names every field.
 
 The sampler never writes into a tensor it was given: step() and set_labels() build new tensors
 and assign them (pin() writes into the pin tensors in place, but only between steps, under the
-caller's lock). So a copy may share the tensors; only the containers and the random generator,
-which change in place, are copied.
+caller's lock). So a save may share the tensors; only the containers and the random
+generator's state, which change in place, are copied.
 """
 
 from __future__ import annotations
 
 import base64
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,23 +44,22 @@ class Stream:
     # ...except from each planned absolute frame (beyond the buffer) on: frame -> (2,) ids
     guidance: float = 1.0  # classifier-free guidance scale w (conditioned models only)
 
-    # -- copy and put back --------------------------------------------------------------------
-    def copy(self) -> Stream:
-        """A copy to `restore` from: shares the tensors, owns its containers and generator."""
-        generator = torch.Generator(device=self.generator.device)
-        generator.set_state(self.generator.get_state())
-        return dataclasses.replace(
-            self, generator=generator, pending=dict(self.pending), label_plan=dict(self.label_plan)
-        )
+    # -- save and put back ---------------------------------------------------------------------
+    def save(self) -> SavedStream:
+        """What `restore` puts back. Taken before every batched step (the engine's isolation),
+        so it is cheap: the fields by reference (the instance dict holds every field), the
+        containers copied, and the generator's state rather than a second generator."""
+        fields = dict(self.__dict__)
+        del fields["generator"]
+        fields["pending"], fields["label_plan"] = dict(self.pending), dict(self.label_plan)
+        return SavedStream(fields, self.generator.get_state())
 
-    def restore(self, saved: Stream) -> None:
-        """Become `saved` (a copy() of this stream), in place: every field and the generator's
-        state, so whoever holds this object sees the stream as it was."""
-        for f in dataclasses.fields(self):
-            if f.name != "generator":
-                setattr(self, f.name, getattr(saved, f.name))
-        self.pending, self.label_plan = dict(saved.pending), dict(saved.label_plan)
-        self.generator.set_state(saved.generator.get_state())
+    def restore(self, saved: SavedStream) -> None:
+        """Become the stream `saved` was taken of, in place, so whoever holds this object sees
+        it as it was; `saved` stays usable for another restore."""
+        self.__dict__.update(saved.fields)
+        self.pending, self.label_plan = dict(self.pending), dict(self.label_plan)
+        self.generator.set_state(saved.generator_state)
 
     # -- plain JSON -----------------------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:
@@ -123,6 +121,14 @@ class Stream:
             },
             guidance=float(data.get("guidance", 1.0)),
         )
+
+
+@dataclass(frozen=True)
+class SavedStream:
+    """A stream as it was (Stream.save): every field but the generator, and its state."""
+
+    fields: dict[str, Any]
+    generator_state: Tensor  # (N,) uint8, torch.Generator.get_state()
 
 
 def tensor_to_json(t: Tensor) -> dict[str, Any]:

@@ -276,13 +276,13 @@ def test_snapshot_and_restore_continue_labels_and_a_pending_plan_bit_for_bit(
 
 
 def test_a_failed_step_puts_the_labels_plan_and_guidance_back() -> None:
-    """The engine rolls a stream back when a batched step raises (Stream.copy and restore): the
+    """The engine rolls a stream back when a batched step raises (Stream.save and restore): the
     labels, the plan the step consumed and the guidance come back with the buffer."""
     sampler = RollingSampler(tiny_conditioned_model(), smoothing=0)
     vocab = sampler.model.config.vocabulary
     stream = sampler.start(seed=5, labels=vocab.encode("walk", "happy"), guidance=2.0)
     sampler.set_labels(stream, vocab.encode("run", None), frame=K + 1)  # planned
-    saved = stream.copy()
+    saved = stream.save()
     first = [sampler.step([stream])[0] for _ in range(2 * K)]  # K - 1 of them warm up
     stream.guidance = 3.0
     assert stream.label_plan == {}  # consumed by the steps

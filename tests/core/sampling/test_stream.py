@@ -1,4 +1,4 @@
-"""Tests for tedi_core.sampling.stream: a stream's copy and put back, and its JSON round trip."""
+"""Tests for tedi_core.sampling.stream: a stream's save and put back, and its JSON round trip."""
 
 from __future__ import annotations
 
@@ -37,10 +37,10 @@ def sampler() -> RollingSampler:
     return RollingSampler(tiny_conditioned_model(), 1, smoothing=2)
 
 
-def test_a_restored_copy_steps_as_if_nothing_had_happened(sampler: RollingSampler) -> None:
+def test_a_restored_save_steps_as_if_nothing_had_happened(sampler: RollingSampler) -> None:
     stream = labelled_stream(sampler)
     twin = labelled_stream(sampler)
-    saved = stream.copy()
+    saved = stream.save()
     frames(sampler, stream, 5)  # steps that are then undone, as after a failed batch
     sampler.set_labels(stream, torch.tensor([3, 1]))
     stream.restore(saved)
@@ -51,7 +51,7 @@ def test_a_restored_copy_steps_as_if_nothing_had_happened(sampler: RollingSample
 def test_restore_and_the_json_cover_every_field(sampler: RollingSampler) -> None:
     stream = labelled_stream(sampler)
     assert set(stream.to_json()) == {f.name for f in dataclasses.fields(Stream)}
-    saved = stream.copy()
+    saved = stream.save()
     before = stream.to_json()
     frames(sampler, stream, 5)
     assert stream.to_json() != before
