@@ -211,14 +211,16 @@ def _ctrl_c_scenario(live: LiveServer) -> None:
     with Client(live.url) as client:
         session = client.create_session(seed=12)
         stream = session.frames(pace="realtime")
+        # The clock starts at the first frame: a busy machine may take a while to connect.
         timer = threading.Timer(0.5, _thread.interrupt_main)
         frames = []
-        timer.start()
         with pytest.raises(KeyboardInterrupt):
             for frame in stream:  # 30 frames a second: interrupted while waiting, mostly
                 if len(frames) > 300:
                     break  # the interrupt never came: fail below instead of hanging
                 frames.append(frame)
+                if len(frames) == 1:
+                    timer.start()
         timer.join()
         stream.close()
         assert 5 < len(frames) < 30 and seqs(frames) == list(range(len(frames)))
