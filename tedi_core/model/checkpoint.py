@@ -23,6 +23,7 @@ from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.skeleton import Skeleton
 from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.config import ModelConfig
+from tedi_core.model.gaits import gaits_of
 from tedi_core.model.unet import Unet1D
 
 FORMAT = "tedi-stream-checkpoint/1"
@@ -114,6 +115,7 @@ def load_model(path: str | os.PathLike[str] | None = None, device: str = "cpu") 
         network.load_state_dict(weights)
         metadata = dict(data.get("metadata", {}))
         advice = SamplingAdvice.from_dict(metadata.pop("sampling", {}))
+        gaits_of(metadata)  # checked here: a bad table fails at load, not at the first command
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"{path}: incomplete or inconsistent checkpoint: {err}") from err
     if layout.channels != config.unet.channels:

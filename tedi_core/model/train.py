@@ -57,6 +57,7 @@ from tedi_core.model.checkpoint import model_payload, read_checkpoint, save_chec
 from tedi_core.model.config import ModelConfig, TrainConfig
 from tedi_core.model.denoiser import Denoiser
 from tedi_core.model.distributed import DistInfo
+from tedi_core.model.gaits import gaits_of_corpus
 from tedi_core.model.losses import LossTerms, TediLoss
 from tedi_core.model.rootframe import heading_frame
 from tedi_core.model.schedule import NoiseSchedule, staircase
@@ -497,6 +498,10 @@ class Trainer:
             "data_root": self.corpus.root,
             "clips": len(self.corpus.clips),
         }
+        if self.model_cfg.vocabulary:
+            gaits = gaits_of_corpus(self.corpus, self.model_cfg.vocabulary.actions)
+            if gaits is not None:
+                meta["gaits"] = gaits.to_dict()
         payload = model_payload(
             self.model_cfg,
             self.corpus.skeleton,

@@ -40,7 +40,7 @@ _PHASES: tuple[str, ...] = get_args(Phase)
 class FootLockConfig:
     on: float = 0.6  # a contact label above this plants its point (hysteresis, upper bound)
     off: float = 0.4  # a label below this lets it go (lower bound)
-    ease_frames: int = 6  # frames a let-go lock takes to fade back to the raw pose
+    ease_frames: int = 10  # frames a let-go lock takes to fade back to the raw pose
     max_drift: float = 0.3  # let go when the raw point is this far from its lock, in sizes
     overreach: float = 0.02  # let go when the goal is this far beyond the straight leg, sizes
     soft: float = 0.97  # extension (fraction of l1 + l2) where soft IK starts (no knee pops)

@@ -96,9 +96,11 @@ from tedi_core.model.rootframe import heading_frame
 from tedi_core.model.schedule import NoiseSchedule, staircase
 from tedi_core.model.traced import TracedNetwork
 from tedi_core.model.unet import LevelConditioning, Unet1D
+from tedi_core.sampling.command import Steering
 from tedi_core.sampling.stream import Stream
 
 DEFAULT_MARGIN = 5
+COMMAND_LEAD = 1  # a command answers from the frame after the next one out (command.py)
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
 CONDITIONING_CACHE = 64  # label patterns whose staircase conditioning is kept (~0.9 MB each)
@@ -185,6 +187,7 @@ class RollingSampler:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
+        self.steering = Steering(model.skeleton, model.layout, model.normalizer, model.config.fps)
 
     # -- starting ---------------------------------------------------------------------------
     def start(
@@ -336,6 +339,27 @@ class RollingSampler:
         else:
             stream.pending[frame] = (values.to(self.device), m, strict)
 
+    # -- live commands (command.py) -----------------------------------------------------------
+    def steer(
+        self, stream: Stream, velocity: Any, facing: Any = None, pace: float | None = None
+    ) -> int:
+        """Steer the root: wanted ground `velocity` [x, z] in units per second and `facing`
+        [x, z] (None: where it goes), or without a velocity a `pace` (a ground speed, the
+        direction left to the model); all None hand the motion back to the model. Returns the
+        first frame that answers (head + COMMAND_LEAD). CommandError for values it cannot take."""
+        lead = min(self.margin, COMMAND_LEAD)
+        settled = stream.head >= 0 and bool(torch.equal(stream.levels, self.stairs))
+        stream.command = self.steering.command(
+            velocity,
+            facing,
+            stream.head + lead,
+            stream.command,
+            stream.buffer if settled else None,
+            lead,
+            pace,
+        )
+        return stream.head + lead
+
     # -- labels -----------------------------------------------------------------------------
     @torch.inference_mode()
     def set_labels(self, stream: Stream, labels: Tensor, frame: int | None = None) -> int:
@@ -479,7 +503,12 @@ class RollingSampler:
         outside = torch.arange(self.k, device=self.device) >= self.margin  # (K,)
         strict = torch.stack([st.pin_strict for st in streams])  # (B, K)
         mask = torch.stack([st.pin_mask for st in streams]) & (outside | strict)[:, None, :]
-        return torch.where(mask, torch.stack([st.pin_values for st in streams]), x0)
+        x0 = torch.where(mask, torch.stack([st.pin_values for st in streams]), x0)
+        for b, st in enumerate(streams):
+            if st.command is not None:
+                free = ~st.pin_mask[self.model.layout.root_xz].any(dim=0)  # no guide or path
+                x0[b] = self.steering.apply(x0[b], st.head, st.command, free, self.margin)
+        return x0
 
     def _advance(self, st: Stream, x_next: Tensor, target: Tensor, x0: Tensor) -> StepOutput:
         if not bool(torch.all(target[: self.s] == -1)):  # still warming up: nothing pops
@@ -569,4 +598,3 @@ def _labels(stream: Stream) -> Tensor:
     if stream.labels is None:
         raise ValueError("a stream of a conditioned model needs labels (start it with start())")
     return stream.labels
-

@@ -22,6 +22,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from tedi_core.sampling.command import Command
+
 
 @dataclass
 class Stream:
@@ -43,6 +45,7 @@ class Stream:
     label_plan: dict[int, Tensor] = field(default_factory=dict)
     # ...except from each planned absolute frame (beyond the buffer) on: frame -> (2,) ids
     guidance: float = 1.0  # classifier-free guidance scale w (conditioned models only)
+    command: Command | None = None  # the live locomotion command in force (command.py)
 
     # -- save and put back ---------------------------------------------------------------------
     def save(self) -> SavedStream:
@@ -82,6 +85,7 @@ class Stream:
             "label_base": None if self.label_base is None else tensor_to_json(self.label_base),
             "label_plan": [[f, ids.tolist()] for f, ids in sorted(self.label_plan.items())],
             "guidance": self.guidance,
+            "command": None if self.command is None else self.command.to_json(),
         }
 
     @classmethod
@@ -120,6 +124,7 @@ class Stream:
                 for frame, ids in data.get("label_plan") or []
             },
             guidance=float(data.get("guidance", 1.0)),
+            command=None if data.get("command") is None else Command.from_json(data["command"]),
         )
 
 

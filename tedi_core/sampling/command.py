@@ -1,0 +1,339 @@
+"""Live locomotion commands: the root's wanted ground velocity and facing, answered at once.
+
+A game steers with a stick: "go this way at this speed", changed every frame. A Command holds
+what was asked and where the stream was when it was asked, and every step writes it into the
+x0 prediction at buffer positions >= margin, as inpainting does with pins:
+    - the root's xz displacement of each frame, along a ramp from the ground velocity the stream
+      had at the command's first frame to the commanded one: speed and direction eased
+      separately (a turn keeps its speed, a reversal is a U-turn), over `ramp` frames;
+    - with a facing (or, without one, the direction of travel while the command moves), the
+      body's yaw: the top joints are turned about the vertical axis so that the hips face the
+      ramped direction; the body's pitch and roll, and every other joint, stay the model's.
+The model fills in the rest: the first `margin` positions are its own, so the motion eases into
+the command, and the body's joints follow the root the network sees at every level.
+
+Why the answer is quick: the buffer commits to its motion about K frames ahead, whatever its
+labels say, but its root channels are written at every position from `margin` on, so the frames
+that leave the buffer `margin` frames after a command already travel as commanded.
+
+The ramp. A speed change takes |dv| / ACCEL seconds (people accelerate with roughly
+2-3 m/s^2), a turn |dangle| / TURN_RATE, at least MIN_RAMP and at most MAX_RAMP; both ease in and
+out (smoothstep), so acceleration has no step, the jerk stays bounded. A command given during a
+ramp starts from where the ramp is at its own first frame: bursts of commands stay continuous.
+
+Where the stream was. At the command's first frame f = head + margin the stream's velocity and
+facing are read from the previous command's ramp if one was in force, else from the buffer's
+frames at positions margin .. margin + READ: nearly clean (levels that low carry little noise),
+averaged to quiet what noise they have.
+
+Gaits. With a conditioned model the commanded speed can pick the action (`gait_for`): the
+locomotion actions' real median ground speeds are stored with the checkpoint (model/gaits.py),
+and a command picks the nearest gait on a log scale; standing is "no action".
+
+Units: velocities in the skeleton's units per second in the world xz plane (the features'
+units), headings in radians as atan2(x, z) about +Y (augment.turn adds to them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from tedi_core.data.augment import turn
+from tedi_core.data.features import FeatureLayout
+from tedi_core.data.normalizer import Normalizer
+from tedi_core.data.rotations import sixd_to_matrix
+from tedi_core.data.skeleton import Skeleton
+
+__all__ = ["Command", "CommandError", "Steering", "ease", "wrap"]
+
+ACCEL = 3.0  # skeleton sizes per s^2 (a size is about a leg: about 3 m/s^2)
+TURN_RATE = math.radians(180.0)  # radians per second of a turn of the body or of its path
+MIN_RAMP = 0.2  # seconds: the shortest ramp (motion matching blends over about as long)
+MAX_RAMP = 0.8  # seconds: the longest
+MOVING = 0.1  # sizes per second: slower than this, the body has no direction of travel
+MAX_SPEED = 10.0  # sizes per second (about 10 m/s, a sprint): the fastest command accepted
+DIP = 1.0  # a turn of a radians slows to (1 - DIP (a/pi)^2) of its speed half-way: a reversal stops
+READ = 5  # buffer positions read for the stream's velocity and facing
+OWN_HEADING = 9  # frames over which a pace reads the direction of the model's own root (odd)
+
+
+class CommandError(ValueError):
+    """A command the stream cannot take: non-finite or beyond MAX_SPEED (the message says)."""
+
+
+@dataclass(frozen=True)
+class Command:
+    """A locomotion command in force from absolute stream frame `frame` on: what was asked,
+    where the stream was at `frame` (the ramp's start) and where the ramp goes."""
+
+    frame: int  # the first frame it answers (head + COMMAND_LEAD when it was given)
+    velocity: tuple[float, float] | None  # as asked: root ground velocity (units/s)
+    facing: tuple[float, float] | None  # as asked: facing direction
+    pace: float | None  # as asked without a velocity: a ground speed, direction free
+    start_speed: float  # ground speed at `frame` (units/s)
+    start_heading: float  # direction of travel at `frame` (radians)
+    start_facing: float  # the hips' facing at `frame` (radians)
+    goal_speed: float | None  # None: the root's displacement is the model's
+    goal_heading: float | None  # None: the direction of travel is the model's
+    goal_facing: float | None  # None: the body's yaw is the model's
+    ramp: int  # frames from `frame` to the goals
+
+    def target(self, frames: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        """At absolute `frames` (N,): speed, direction of travel and facing, each (N,), or None
+        where the model's own is kept."""
+        e = ease((frames - self.frame).double() / max(self.ramp, 1))
+        speed = heading = facing = None
+        turned = 0.0
+        if self.goal_heading is not None:
+            turned = wrap(self.goal_heading - self.start_heading)
+            heading = self.start_heading + turned * e
+        if self.goal_speed is not None:
+            dip = DIP * (turned / math.pi) ** 2  # slow down through a sharp turn
+            ramped = self.start_speed + (self.goal_speed - self.start_speed) * e
+            speed = ramped * (1 - dip * torch.sin(math.pi * e))
+        if self.goal_facing is not None:
+            facing = self.start_facing + wrap(self.goal_facing - self.start_facing) * e
+        return speed, heading, facing
+
+    def to_json(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        for key in ("velocity", "facing"):
+            data[key] = None if data[key] is None else list(data[key])
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Command:
+        """The command of `to_json` output; ValueError (KeyError, TypeError) otherwise."""
+
+        def pair(value: Any) -> tuple[float, float] | None:
+            return None if value is None else (float(value[0]), float(value[1]))
+
+        def number(key: str) -> float | None:
+            return None if data[key] is None else float(data[key])
+
+        command = cls(
+            frame=int(data["frame"]),
+            velocity=pair(data["velocity"]),
+            facing=pair(data["facing"]),
+            pace=number("pace"),
+            start_speed=float(data["start_speed"]),
+            start_heading=float(data["start_heading"]),
+            start_facing=float(data["start_facing"]),
+            goal_speed=number("goal_speed"),
+            goal_heading=number("goal_heading"),
+            goal_facing=number("goal_facing"),
+            ramp=int(data["ramp"]),
+        )
+        values = [v for k, v in dataclasses.asdict(command).items() if isinstance(v, float)]
+        values += list(command.velocity or ()) + list(command.facing or ())
+        if not all(math.isfinite(x) for x in values) or command.ramp < 1:
+            raise ValueError("a stream command holds values that are not finite, or no ramp")
+        return command
+
+
+def check_vector(name: str, value: Any, limit: float | None) -> tuple[float, float] | None:
+    """A command's (x, z) pair as floats; CommandError for anything else or beyond `limit`."""
+    if value is None:
+        return None
+    try:
+        x, z = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise CommandError(f"{name} must be [x, z], two numbers, got {value!r}") from None
+    if not (math.isfinite(x) and math.isfinite(z)):
+        raise CommandError(f"{name} must be finite, got {[x, z]}")
+    if limit is not None and math.hypot(x, z) > limit:
+        raise CommandError(
+            f"{name} {[x, z]} is {math.hypot(x, z):.4g} units/s, more than the limit {limit:.4g}"
+        )
+    return x, z
+
+
+class Steering:
+    """Writes commands into x0 predictions of one model's streams (see the module doc)."""
+
+    def __init__(
+        self, skeleton: Skeleton, layout: FeatureLayout, normalizer: Normalizer, fps: float
+    ) -> None:
+        self.layout = layout
+        self.normalizer = normalizer
+        self.fps = fps
+        self.size = skeleton.size()
+        self.max_speed = MAX_SPEED * self.size
+        self.chain = skeleton.root_chain()
+        self.top_joints = [j for j, p in enumerate(skeleton.parents) if p < 0]
+        self.hips = _hip_line(skeleton)
+
+    # -- giving a command -------------------------------------------------------------------
+    def command(
+        self,
+        velocity: Any,
+        facing: Any,
+        frame: int,
+        previous: Command | None,
+        buffer: Tensor | None,
+        position: int,
+        pace: float | None = None,
+    ) -> Command | None:
+        """The command that answers from absolute `frame` (buffer `position`), or None when
+        `velocity`, `facing` and `pace` are all None (the motion is the model's again).
+
+        `previous`: the command in force; `buffer` (C, K): the stream's normalised buffer, or
+        None while it warms up (it holds noise: the command is then in force at once, with no
+        ramp); `pace`: without a velocity, a ground speed (the model keeps the direction)."""
+        v = check_vector("velocity", velocity, self.max_speed)
+        f = check_vector("facing", facing, None)
+        if f is not None and math.hypot(*f) == 0:
+            raise CommandError("facing must be a direction, not [0, 0]")
+        if pace is not None and not (math.isfinite(pace) and 0 <= pace <= self.max_speed):
+            raise CommandError(f"pace must lie in [0, {self.max_speed:.4g}] units/s, got {pace}")
+        pace = None if v is not None else pace
+        if v is None and f is None and pace is None:
+            return None
+        speed, heading, yaw = self.read(frame, previous, buffer, position)
+        moving = self.size * MOVING
+        goal_speed = math.hypot(*v) if v is not None else pace
+        goal_heading = None
+        if v is not None:  # a stop keeps its direction while it slows down
+            goal_heading = math.atan2(*v) if math.hypot(*v) > moving else heading
+        goal_facing = math.atan2(*f) if f is not None else None
+        if goal_facing is None and v is not None:  # where it goes, or where it faced
+            goal_facing = goal_heading if math.hypot(*v) > moving else yaw
+        if buffer is None:  # warming up: nothing to ramp from
+            speed = goal_speed if goal_speed is not None else 0.0
+            heading = goal_heading if goal_heading is not None else 0.0
+            yaw = goal_facing
+        if goal_heading is not None and speed <= moving:  # set off the way it is asked
+            heading = goal_heading
+        yaw = goal_facing if yaw is None else yaw
+        if yaw is None:  # nothing known, nothing asked: the body's yaw stays the model's
+            yaw, goal_facing = 0.0, None
+        seconds = 0.0
+        if goal_speed is not None:
+            seconds = abs(goal_speed - speed) / (ACCEL * self.size)
+        if goal_heading is not None:
+            seconds = max(seconds, abs(wrap(goal_heading - heading)) / TURN_RATE)
+        if goal_facing is not None:
+            seconds = max(seconds, abs(wrap(goal_facing - yaw)) / TURN_RATE)
+        ramp = round(self.fps * min(max(seconds, MIN_RAMP), MAX_RAMP))
+        return Command(
+            frame, v, f, pace, speed, heading, yaw, goal_speed, goal_heading, goal_facing, ramp
+        )
+
+    def read(
+        self, frame: int, previous: Command | None, buffer: Tensor | None, position: int
+    ) -> tuple[float, float, float | None]:
+        """The stream's ground speed, direction of travel and facing (None: unknown) at
+        absolute `frame`: the previous command's ramp where it sets them, else the buffer."""
+        speed = heading = yaw = None
+        if previous is not None:
+            s, h, f = previous.target(torch.tensor([frame]))
+            speed = None if s is None else float(s[0])
+            heading = None if h is None else float(h[0])
+            yaw = None if f is None else float(f[0])
+        if buffer is not None:
+            if speed is None or heading is None:
+                own_speed, own_heading = self._read_velocity(buffer, position)
+                speed = own_speed if speed is None else speed
+                heading = own_heading if heading is None else heading
+            yaw = self._read_facing(buffer, position) if yaw is None else yaw
+        return speed or 0.0, heading or 0.0, yaw
+
+    def _read_velocity(self, buffer: Tensor, position: int) -> tuple[float, float]:
+        raw = self.normalizer.denormalize(buffer[:, position : position + READ].T.double().cpu())
+        disp = raw[:, self.layout.root_xz].mean(dim=0) * self.fps
+        return float(disp.norm()), float(torch.atan2(disp[0], disp[1]))
+
+    def _read_facing(self, buffer: Tensor, position: int) -> float:
+        raw = self.normalizer.denormalize(buffer[:, position : position + READ].T.double().cpu())
+        yaw = self.facing(raw)
+        return float(torch.atan2(yaw.sin().mean(), yaw.cos().mean()))
+
+    # -- writing it into x0 -----------------------------------------------------------------
+    def facing(self, raw: Tensor) -> Tensor:
+        """(N,) the hips' facing of raw feature frames (N, C), radians."""
+        world = None
+        for j in self.chain:
+            r = sixd_to_matrix(raw[:, self.layout.joint(j)])
+            world = r if world is None else world @ r
+        assert world is not None
+        line = world @ self.hips.to(world)  # (N, 3): left hip minus right hip, in the world
+        return torch.atan2(-line[:, 2], line[:, 0])  # the ground normal to it, forward
+
+    def apply(
+        self, x0: Tensor, head: int, command: Command, free: Tensor, facing_from: int
+    ) -> Tensor:
+        """x0 (C, K) normalised with `command` written at the positions of its frames where
+        `free` (K,) bool (positions no guide or trajectory holds): the root's displacement at
+        all of them, the facing from buffer position `facing_from` on."""
+        k = x0.shape[1]
+        first = max(command.frame - head, 0)
+        pos = torch.arange(first, k, device=x0.device)
+        pos = pos[free[first:]]
+        if pos.numel() == 0:
+            return x0
+        frames = (head + pos).cpu()
+        speed, heading, facing = command.target(frames)
+        raw = self.normalizer.denormalize(x0[:, pos].T.double())  # (N, C)
+        if facing is not None:  # turned where the model still has levels to follow it
+            delta = wrap(facing.to(raw) - self.facing(raw))
+            delta = torch.where(pos.cpu() >= facing_from, delta, torch.zeros_like(delta))
+            raw = turn(raw[:, None, :], delta, self.top_joints)[:, 0, :]
+        if speed is not None:
+            if heading is None:  # a pace: the direction the model's own root takes
+                heading = self._own_heading(raw, command.start_heading)
+            step = (speed / self.fps).to(raw)
+            raw[:, self.layout.root_xz] = torch.stack(
+                [step * heading.to(raw).sin(), step * heading.to(raw).cos()], dim=1
+            )
+        out = x0.clone()
+        out[:, pos] = self.normalizer.normalize(raw).T.to(x0.dtype)
+        return out
+
+    def _own_heading(self, raw: Tensor, fallback: float) -> Tensor:
+        """(N,) the direction of the root displacement in raw frames (N, C), averaged over
+        OWN_HEADING frames around each; `fallback` where the root hardly moves."""
+        disp = raw[:, self.layout.root_xz].T[:, None]  # (2, 1, N)
+        kernel = torch.ones(1, 1, OWN_HEADING, dtype=raw.dtype)
+        mean = torch.nn.functional.conv1d(disp, kernel, padding=OWN_HEADING // 2)[:, 0]  # (2, N)
+        moving = mean.norm(dim=0) * self.fps / OWN_HEADING > MOVING * self.size
+        fallen = torch.full_like(mean[0], fallback)
+        return torch.where(moving, torch.atan2(mean[0], mean[1]), fallen)
+
+
+def ease(t: Tensor) -> Tensor:
+    """Smoothstep of t clamped to [0, 1]: 0 to 1 with zero slope at both ends."""
+    t = t.clamp(0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def wrap(angle: Any) -> Any:
+    """An angle (float or Tensor) wrapped into [-pi, pi)."""
+    if isinstance(angle, Tensor):
+        return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _hip_line(skeleton: Skeleton) -> Tensor:
+    """(3,) the left hip's offset minus the right hip's in the root joint's frame: the hips
+    are the joints below the root on the way down to each heel."""
+    left_heel, _, right_heel, _ = skeleton.foot_joints()
+
+    def hip(joint: int) -> Tensor:
+        offset = torch.zeros(3, dtype=torch.float64)
+        while skeleton.parents[joint] >= 0 and joint != skeleton.root:
+            parent = skeleton.parents[joint]
+            if parent == skeleton.root:
+                return torch.as_tensor(skeleton.offsets[joint], dtype=torch.float64)
+            joint = parent
+        return offset
+
+    line = hip(left_heel) - hip(right_heel)
+    if float(line[[0, 2]].norm()) == 0:
+        raise ValueError("the skeleton's hips have no left-right offset: no facing to steer")
+    return line
