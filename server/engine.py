@@ -60,6 +60,8 @@ from tedi_core.model.traced import TracedNetwork
 from tedi_core.sampling.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.sampling.inpainting import Controller
 from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream
+from tedi_server import steering
+from tedi_server.errors import ApiError
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
 from tedi_server.session import Session
@@ -277,6 +279,7 @@ class Engine:
                     and x.next_seq + x.in_flight >= x.wanted(self.lookahead)
                 ):
                     x.primed = True
+            self._apply_controls(live)
             if not any(x.next_seq + x.in_flight < x.wanted(low) for x in live):
                 return False
             groups: dict[int, list[Session]] = defaultdict(list)
@@ -289,6 +292,19 @@ class Engine:
                     self._submit(done)
             self.ticks += 1
         return True
+
+    def _apply_controls(self, live: list[Session]) -> None:
+        """Under the lock: each session's newest WebSocket command (steering.py), before the
+        step that answers it; one that fails is logged and dropped, the session goes on."""
+        for x in live:
+            command, x.pending_control = x.pending_control, None
+            if command is None or x.closed:
+                continue
+            try:
+                steering.apply(x, self.samplers[x.s], command)
+                self.metrics.controls_applied.inc()
+            except (ApiError, ValueError):
+                log.warning("session %s: a control message was refused", x.id, exc_info=True)
 
     # -- decoding, one batch in flight ------------------------------------------------------
     def _submit(self, done: list[tuple[Session, StepOutput]]) -> None:

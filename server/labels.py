@@ -3,28 +3,36 @@
 A conditioned model gives every frame an action and a style (tedi_core/data/labels.py); the
 sampler keeps them per buffer position and plans later changes (tedi_core/sampling/sampler.py,
 "Labels"). It numbers stream frames; sessions speak seq (seq = offset + stream frame,
-session.py), as guides do. A change from seq n:
+session.py), as guides do. Two transitions:
 
-    default n     the next frame pushed into the buffer (head + K): a change planned over K
-                  frames, fully in force at n; frames from n - K + 1 on share the buffer with
-                  it and may differ (w frames earlier with output smoothing w)
-    n < head + K  relabels the buffer from n at once: quicker, planned over fewer frames
-    n < head      refused (409): frame n has left the buffer (it is generated, or being sent)
+    quick (default)  the buffer is relabelled from n (default: the frame a live command would
+                     answer from, head + 1) and the root is paced at the new action's real
+                     ground speed (RollingSampler.switch_labels): the change shows in the
+                     frames that leave the buffer next. A live velocity command stands; only
+                     its gait changes.
+    planned          the change enters the buffer at n (default: the next frame pushed,
+                     head + K) and is planned over the K frames before it: fully in force at
+                     n, frames from n - K + 1 on may differ (w frames earlier with output
+                     smoothing w). A pace in force is released: the model sets the speed.
 
-A change drops every change planned at or after its frame. Guidance (the CFG scale) has no
-frame: it is the stream's, in force from the next step on.
+Either way a frame before the earliest one that can still change (it is generated, or being
+sent) is moved to the earliest, and the reply says which frame the change got. A change
+drops every change planned at or after its frame. Guidance (the CFG scale) has no frame: it
+is the stream's, in force from the next step on. An action the client sets takes the gait
+away from live commands (steering.py) until it sets the action back to none.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import Tensor
 
-from tedi_core.data.labels import LabelError, Vocabulary
+from tedi_core.data.labels import NULL, LabelError, Vocabulary
 from tedi_core.model.checkpoint import TediModel
-from tedi_core.sampling.sampler import RollingSampler, Stream
+from tedi_core.sampling.sampler import COMMAND_LEAD, RollingSampler, Stream
 from tedi_server.errors import ApiError
 from tedi_server.schemas import LabelChange, Labels, LabelsInput, LabelsSet
 from tedi_server.session import Session
@@ -68,8 +76,9 @@ class Change:
 
     action: int | None
     style: int | None
-    frame: int | None  # seq; None: the next frame pushed
+    frame: int | None  # seq; None: the transition's default
     guidance: float | None
+    transition: Literal["quick", "planned"] = "quick"
 
     @classmethod
     def parse(cls, vocab: Vocabulary, body: LabelsInput) -> Change:
@@ -78,7 +87,7 @@ class Change:
         style = label_id(vocab, "style", body.style) if "style" in given else None
         if body.frame is not None and action is None and style is None:
             raise ApiError(422, "a frame needs an action or a style to change from it")
-        return cls(action, style, body.frame, body.guidance)
+        return cls(action, style, body.frame, body.guidance, body.transition)
 
 
 def apply(session: Session, sampler: RollingSampler, change: Change) -> LabelsSet:
@@ -88,28 +97,37 @@ def apply(session: Session, sampler: RollingSampler, change: Change) -> LabelsSe
     first = max(st.head, 0)  # stream frames before 0 are a primer's: never emitted
     next_seq = session.offset + first
     seq, ids = next_seq, sampler.labels_in_force(st, first)
+    quick = change.transition == "quick"
+    pace = None
     if change.action is not None or change.style is not None:
         top = st.head + sampler.k
-        n = top if change.frame is None else session.stream_frame(change.frame)
-        if n < first:
-            raise ApiError(
-                409,
-                f"frame {change.frame} has already left the buffer; the earliest is {next_seq}",
-                earliest_frame=next_seq,
-            )
+        earliest = max(st.head + COMMAND_LEAD, 0) if quick else first
+        default = earliest if quick else top
+        n = default if change.frame is None else session.stream_frame(change.frame)
+        n = max(n, earliest)  # a frame already generated: the earliest that can change
         if n >= top and sum(f < n for f in st.label_plan) >= MAX_PLANNED:
             raise ApiError(429, f"this session has {MAX_PLANNED} planned label changes already")
         ids = sampler.labels_in_force(st, n)
         ids[0] = ids[0] if change.action is None else change.action
         ids[1] = ids[1] if change.style is None else change.style
-        seq = session.offset + sampler.set_labels(st, ids, n)
+        if quick:
+            n, pace = sampler.switch_labels(st, ids, n)
+        else:
+            n = sampler.set_labels(st, ids, n)
+            if st.command is not None and st.command.velocity is None and st.command.facing is None:
+                st.command = None  # a pace: the planned transition sets the speed
+        seq = session.offset + n
+        if change.action is not None:
+            session.auto_gait = change.action == NULL
     if change.guidance is not None:
         st.guidance = change.guidance
     return LabelsSet(
         **names(vocab, ids).model_dump(),
         frame=seq,
-        planned_from=max(seq - sampler.k + 1, next_seq),
+        planned_from=seq if quick else max(seq - sampler.k + 1, next_seq),
         guidance=st.guidance,
+        transition=change.transition,
+        pace=pace,
     )
 
 
@@ -151,4 +169,3 @@ def carry(
     sampler.set_labels(new, ids, new.head)
     for frame, ids in later:
         sampler.set_labels(new, ids, old_offset + frame - new_offset)
-

@@ -54,6 +54,12 @@ class Metrics:
         self.label_changes = Counter(
             "tedi_label_changes", "Label or guidance changes accepted (PUT labels)", registry=r
         )
+        self.control_messages = Counter(
+            "tedi_control_messages", "Live commands received (REST and WebSocket)", registry=r
+        )
+        self.controls_applied = Counter(
+            "tedi_controls_applied", "Live commands applied (a burst counts once)", registry=r
+        )
         self.engine_errors = Counter(
             "tedi_engine_errors", "Engine ticks that raised (see the server log)", registry=r
         )

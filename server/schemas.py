@@ -138,7 +138,14 @@ class LabelsInput(Strict):
     style: LabelName | None = Field(None, description="omitted: kept; null or '': no label")
     guidance: Guidance | None = Field(None, description="new guidance scale, in force at once")
     frame: Seq | None = Field(
-        None, description="seq from which the labels are in force; unset: the next frame pushed"
+        None,
+        description="seq from which the labels are in force; unset: at once (quick) or the "
+        "next frame pushed (planned); a frame already generated is moved to the earliest",
+    )
+    transition: Literal["quick", "planned"] = Field(
+        "quick",
+        description="quick: relabel the buffer at once and pace the root at the action's real "
+        "speed; planned: the change enters at the buffer's noisy end, planned over K frames",
     )
 
 
@@ -155,6 +162,51 @@ class LabelsSet(Labels):
     frame: int = Field(description="seq from which the labels (and guidance) are fully in force")
     planned_from: int = Field(description="first seq that may differ: frame - K + 1, or later")
     guidance: float
+    transition: Literal["quick", "planned"] = "planned"
+    pace: float | None = Field(
+        None, description="quick: the root's paced ground speed (units/s); null: the model's"
+    )
+
+
+Vector = tuple[Finite, Finite]
+
+
+class ControlInput(Strict):
+    """PUT /sessions/{id}/control, and the WebSocket's "control" message without its type."""
+
+    velocity: Vector | None = Field(
+        None, description="wanted root ground velocity [x, z], units/s; null: the model's"
+    )
+    facing: Vector | None = Field(
+        None, description="direction [x, z] the body faces; null: where it goes"
+    )
+
+
+class ControlSet(BaseModel):
+    frame: int = Field(description="seq of the first frame that answers the command")
+    velocity: tuple[float, float] | None
+    facing: tuple[float, float] | None
+    action: str | None = Field(
+        None, description="the action in force from frame: the gait the speed picked, or yours"
+    )
+    ramp_frames: int = Field(0, description="frames from frame until the command is reached")
+
+
+class ControlStatus(BaseModel):
+    velocity: tuple[float, float] | None
+    facing: tuple[float, float] | None
+    frame: int = Field(description="seq from which it answers")
+
+
+class ControlInfo(BaseModel):
+    """GET /control: what a live command takes on this server's model."""
+
+    max_speed: float = Field(description="the fastest velocity accepted, units/s")
+    gaits: dict[str, float] = Field(
+        description="real median ground speed of each gait, units/s (empty: no speed table)"
+    )
+    size: float = Field(description="the skeleton's size (about a leg), units")
+    fps: float
 
 
 class SessionStatus(BaseModel):
@@ -172,6 +224,7 @@ class SessionStatus(BaseModel):
     primer: str | None
     idle_s: float
     labels: Labels | None = Field(None, description="in force at next_seq; null: no labels")
+    control: ControlStatus | None = Field(None, description="the live command; null: none")
     planned: list[LabelChange] = Field(
         default_factory=list, description="later frames where the labels change"
     )

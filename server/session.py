@@ -27,6 +27,7 @@ from tedi_core.sampling.footlock import FootLock
 from tedi_core.sampling.inpainting import Controller, Guide, Trajectory
 from tedi_core.sampling.sampler import Stream
 from tedi_server.frames import Frame
+from tedi_server.schemas import ControlInput
 
 GuideState = Literal["scheduled", "playing", "done", "cancelled"]
 
@@ -100,6 +101,9 @@ class Session:
         self.in_flight = 0  # frames stepped and being decoded (engine.py), not yet appended
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
         self.primed = False  # a client came and its lookahead was filled once (starting)
+        self.auto_gait = True  # no action set by the client: a command's speed picks it
+        self.control: tuple[ControlInput, int] | None = None  # the command in force, its seq
+        self.pending_control: ControlInput | None = None  # newest from the WebSocket, unapplied
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------
@@ -228,6 +232,7 @@ class Session:
         self.primer_name = primer_name
         self.trajectory = None
         self.foot_lock = foot_lock
+        self.control = None  # the old stream's command
 
     def in_seq(self, message: str) -> str:
         """A controller's message speaks stream frames; sessions speak seq (equal until a new

@@ -1,9 +1,10 @@
 """A session's complete state as JSON, and a session rebuilt from it (drain and move servers).
 
 The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
-pins, the labels of the buffer's frames, the label plan and the guidance scale), its schedule
-(guides, trajectory path, origin), its foot lock's state (None where it has none; the restoring
-server builds the lock, state.py) and the session's counters, so a session made from it emits the
+pins, the labels of the buffer's frames, the label plan, the guidance scale, the live command),
+its schedule (guides, trajectory path, origin), its foot lock's state (None where it has none;
+the restoring server builds the lock, state.py), the session's counters, its live command as
+asked and whether its gait is the commands' or the client's, so a session made from it emits the
 frames the original would have emitted next, bit for bit, on any server running the same model
 (checked by the model's step and data fingerprint). Frames already emitted are not part of it
 (a client resumes from `next_seq`) unless it is taken with `history=True`: then it also holds
@@ -25,6 +26,7 @@ from tedi_core.sampling.sampler import RollingSampler
 from tedi_core.sampling.stream import Stream, tensor_from_json, tensor_to_json
 from tedi_server.frames import Frame
 from tedi_server.labels import MAX_PLANNED
+from tedi_server.schemas import ControlInput
 from tedi_server.session import GuideRecord, Session
 
 FORMAT = "tedi-stream-session/1"
@@ -72,6 +74,10 @@ def _take(session: Session, model: TediModel) -> dict[str, Any]:
         ],
         "trajectory": None if session.trajectory is None else list(session.trajectory),
         "foot_lock": None if session.foot_lock is None else session.foot_lock.state(),
+        "auto_gait": session.auto_gait,
+        "control": None
+        if session.control is None
+        else {**session.control[0].model_dump(), "frame": session.control[1]},
     }
 
 
@@ -142,6 +148,11 @@ def _restore(
     session.guide_ids = iter(range(max(session.guides, default=0) + 1, 2**62))
     traj = data["trajectory"]
     session.trajectory = None if traj is None else (int(traj[0]), int(traj[1]))
+    session.auto_gait = bool(data.get("auto_gait", True))
+    control = data.get("control")
+    if control is not None:
+        frame = _in_range("control frame", control.pop("frame"), -MAX_SEQ, MAX_SEQ)
+        session.control = (ControlInput.model_validate(control), frame)
     if data.get("history") is not None:
         frames = _history_from_json(data["history"], model, session.next_seq, session.fps)
         session.ring.extend(frames)  # the ring keeps this server's TEDI_HISTORY_S of them

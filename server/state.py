@@ -137,7 +137,7 @@ class ServerState:
             stream, controller = self.new_stream(
                 seed, body.frames_per_step, primer, ids, body.guidance
             )
-        return Session(
+        session = Session(
             session_id,
             seed,
             body.frames_per_step,
@@ -148,6 +148,8 @@ class ServerState:
             primer_name=name,
             foot_lock=engine.new_foot_lock(),
         )
+        session.auto_gait = not body.action  # an action of the client's wins over the gait
+        return session
 
     def restore(self, data: dict[str, Any], session_id: str) -> Session:
         """A session continuing a snapshot (snapshot.py); 422 when it does not fit."""

@@ -9,6 +9,11 @@ frame. `pace=realtime` sends each frame at its stream time against the wall cloc
 that falls behind gets the late frames at once); `pace=fast` sends as fast as the client reads.
 Generation follows the leading client (session.py), so a slow reader makes its session wait
 and loses nothing. Close codes are CLOSE_* below.
+
+The client may send text messages: `{"type": "control", ...}` steers the session (steering.py;
+the newest one received is applied before the engine's next step); a refused one is answered
+with an "error" message in the stream's format, and the stream goes on. Other messages are
+read and ignored.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from fastapi import WebSocket, WebSocketDisconnect
 
+from tedi_server import steering
 from tedi_server.frames import WireFormat, encode
 from tedi_server.session import Session
 
@@ -39,6 +45,7 @@ CLOSE_INVALID = 4422  # a bad query parameter (the reason says which)
 CLOSE_FULL = 4429  # the session has TEDI_MAX_CLIENTS_PER_SESSION watchers already
 
 BATCH = 64  # frames taken from the ring per wake-up
+OUTBOX = 16  # answers to client messages waiting for the sender at most
 BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
@@ -101,8 +108,11 @@ async def serve_stream(
         return
     state.metrics.clients.inc()
     state.engine.wake()
-    sender = asyncio.create_task(_send_frames(ws, state, session, client, fmt, positions, cursor))
-    reader = asyncio.create_task(_drain_incoming(ws, state))
+    outbox: asyncio.Queue[dict[str, object]] = asyncio.Queue(maxsize=OUTBOX)
+    sender = asyncio.create_task(
+        _send_frames(ws, state, session, client, fmt, positions, cursor, outbox)
+    )
+    reader = asyncio.create_task(_read_incoming(ws, state, session, outbox))
     watchdog = asyncio.create_task(_watch_lag(state, session, client))
     tasks = (sender, reader, watchdog)
     try:
@@ -131,6 +141,7 @@ async def _send_frames(
     fmt: WireFormat,
     positions: bool,
     cursor: int,
+    outbox: asyncio.Queue[dict[str, object]],
 ) -> None:
     realtime = session.clients[client].realtime
     await _send(ws, encode(_hello(session, cursor, fmt, positions), fmt))
@@ -139,6 +150,8 @@ async def _send_frames(
     live = session.live_seq()
     clock_start: float | None = None
     while True:
+        while not outbox.empty():  # answers to the client's own messages go first
+            await _send(ws, encode(outbox.get_nowait(), fmt))
         changed = session.changed()
         frames = session.frames_from(cursor, BATCH)
         if not frames:
@@ -187,9 +200,13 @@ async def _watch_lag(state: ServerState, session: Session, client: int) -> str |
             )
 
 
-async def _drain_incoming(ws: WebSocket, state: ServerState) -> None:
-    """Read (and ignore) client messages, so a disconnect is noticed; refuse oversize ones."""
+async def _read_incoming(
+    ws: WebSocket, state: ServerState, session: Session, outbox: asyncio.Queue[dict[str, object]]
+) -> None:
+    """Read client messages, so a disconnect is noticed: take control messages (the newest
+    wins), ignore the rest, refuse oversize ones."""
     limit = state.settings.max_message_bytes
+    steering_of = state.engine.samplers[session.s].steering
     try:
         while True:
             message = await ws.receive()
@@ -199,6 +216,19 @@ async def _drain_incoming(ws: WebSocket, state: ServerState) -> None:
             if size > limit:
                 await ws.close(1009, f"message over {limit} bytes")
                 return
+            data = steering.decode_text(message.get("text") or "")
+            if data is None or data.get("type") != "control":
+                continue
+            state.metrics.control_messages.inc()
+            try:
+                command = steering.parse_message(data)
+                steering_of.check(command.velocity, command.facing)
+            except ValueError as err:
+                if not outbox.full():  # a flood of bad messages is answered in part
+                    outbox.put_nowait({"type": "error", "for": "control", "message": str(err)})
+                continue
+            session.pending_control = command
+            session.touch()
     except (WebSocketDisconnect, RuntimeError):
         return
 

@@ -6,6 +6,7 @@
     DELETE /sessions/{id}/guides/{guide_id}    cancel one not started yet
     POST   /sessions/{id}/trajectory           override the root path
     PUT    /sessions/{id}/labels               change action, style or guidance (labels.py)
+    PUT    /sessions/{id}/control              a live locomotion command (steering.py)
 
 Each change runs under the engine's lock (`ServerState.run_on`), between two ticks.
 """
@@ -16,10 +17,12 @@ import torch
 from fastapi import APIRouter
 
 from tedi_core.sampling.inpainting import ScheduleError
-from tedi_server import errors, labels
+from tedi_server import errors, labels, steering
 from tedi_server.errors import ApiError
 from tedi_server.routes.deps import SESSION_ERRORS, SessionDep, StateDep
 from tedi_server.schemas import (
+    ControlInput,
+    ControlSet,
     GuideInput,
     GuideOut,
     LabelsInput,
@@ -153,6 +156,22 @@ async def set_labels(state: StateDep, session: SessionDep, body: LabelsInput) ->
     sampler = state.engine.samplers[session.s]
     out = await state.run_on(session, lambda: labels.apply(session, sampler, change))
     state.metrics.label_changes.inc()
+    return out
+
+
+@router.put(
+    "/control",
+    response_model=ControlSet,
+    responses=errors.responses(*SESSION_ERRORS),
+)
+async def set_control(state: StateDep, session: SessionDep, body: ControlInput) -> ControlSet:
+    """Steer: the root's ground velocity [x, z] (units/s) and facing, answered from the frame
+    the reply names; {"velocity": null} hands the motion back to the model (steering.py). The
+    WebSocket's "control" message does the same without a round trip."""
+    state.metrics.control_messages.inc()
+    sampler = state.engine.samplers[session.s]
+    out = await state.run_on(session, lambda: steering.apply(session, sampler, body))
+    state.metrics.controls_applied.inc()
     return out
 
 

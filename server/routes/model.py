@@ -3,6 +3,7 @@
     GET /skeleton    the hierarchy clients build their rig from
     GET /labels      the action and style names (none: an unconditioned model)
     GET /clips       clips usable as primers and guides
+    GET /control     what a live command takes: the speed limit and the gaits' speeds
 
 None needs a token: they are the same for every session.
 """
@@ -14,8 +15,10 @@ import asyncio
 from fastapi import APIRouter
 
 from tedi_core.data.skeleton import CONTACT_NAMES
+from tedi_core.model.gaits import gaits_of
+from tedi_core.sampling.command import MAX_SPEED
 from tedi_server.routes.deps import StateDep
-from tedi_server.schemas import ClipOut, JointOut, LabelsOut, SkeletonOut
+from tedi_server.schemas import ClipOut, ControlInfo, JointOut, LabelsOut, SkeletonOut
 
 router = APIRouter(tags=["model"])
 
@@ -45,6 +48,21 @@ async def model_labels(state: StateDep) -> LabelsOut:
         actions=list(vocab.actions),
         styles=list(vocab.styles),
         guidance=engine.samplers[min(engine.samplers)].guidance,
+    )
+
+
+@router.get("/control", response_model=ControlInfo)
+async def control_info(state: StateDep) -> ControlInfo:
+    """What PUT /sessions/{id}/control takes: the fastest velocity and each gait's real speed
+    (units per second of the skeleton's units; a gait is picked by the commanded speed)."""
+    model = state.model
+    size = model.skeleton.size()
+    gaits = gaits_of(model.metadata)
+    return ControlInfo(
+        max_speed=MAX_SPEED * size,
+        gaits={} if gaits is None else {name: speed * size for name, speed in gaits.gaits},
+        size=size,
+        fps=model.config.fps,
     )
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from fastapi import APIRouter, Depends, Response, WebSocket
 
-from tedi_server import errors, labels, snapshot
+from tedi_server import errors, labels, snapshot, steering
 from tedi_server.errors import ApiError, error_response
 from tedi_server.routes.control import guide_out
 from tedi_server.routes.deps import SESSION_ERRORS, SessionDep, StateDep, check_api_key
@@ -145,4 +145,5 @@ def _status(session: Session) -> SessionStatus:
         trajectory=None if traj is None else TrajectoryOut(start=traj[0], last=traj[1] - 1),
         primer=session.primer_name,
         idle_s=round(session.idle_before, 3),
+        control=steering.status(session),
     )

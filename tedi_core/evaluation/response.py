@@ -9,9 +9,9 @@ then AFTER frames more. Cases (the "from" state, then the request):
     turn-90, reversal      walking, asked to walk at 90 (180) degrees to the left
 
 each either by live command (`RollingSampler.steer` with the gait its speed picks, as the
-server does for a session whose client set no action) or by label (a quick switch: the action
-relabelled at once and the root paced at its real speed, `quick_switch`). Turns have no label:
-the vocabulary carries no direction.
+server does for a session whose client set no action) or by label (a quick switch,
+`RollingSampler.switch_labels`: the action relabelled at once and the root paced at its real
+speed). Turns have no label: the vocabulary carries no direction.
 
 Per case, from the request on (frame T):
     - `half`, `ninety`: frames until the ground speed has gone half-way (90 %) from its value
@@ -112,19 +112,6 @@ def real_gaits(corpus: Corpus, actions: set[str]) -> RealGaits:
     )
 
 
-def quick_switch(sampler: RollingSampler, stream: Stream, ids: Tensor, gaits: Gaits) -> int:
-    """A quick label switch: the labels from the next frames at once, the root paced at the
-    new action's real speed (released for an action the table does not know). Returns the
-    frame it answers from."""
-    frame = sampler.steer(stream, None)  # the frame a command would answer from
-    sampler.set_labels(stream, ids, frame)
-    action = sampler.model.config.vocabulary.name("action", int(ids[0]))
-    pace = gaits.speed_of(action)
-    size = sampler.model.skeleton.size()
-    sampler.steer(stream, None, pace=None if pace is None else pace * size)
-    return frame
-
-
 def response_bench(
     model: TediModel,
     seed: int = 5,
@@ -203,10 +190,10 @@ def _setup(
                 sampler.set_labels(st, ids(gaits.action_for(speed(case.after) / size)), frame)
 
         return stream, command
-    quick_switch(sampler, stream, ids(case.before), gaits)
+    sampler.switch_labels(stream, ids(case.before))
 
     def switch(st: Stream) -> None:
-        quick_switch(sampler, st, ids(case.after), gaits)
+        sampler.switch_labels(st, ids(case.after))
 
     return stream, switch
 

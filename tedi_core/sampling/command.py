@@ -48,7 +48,7 @@ from tedi_core.data.augment import turn
 from tedi_core.data.features import FeatureLayout
 from tedi_core.data.normalizer import Normalizer
 from tedi_core.data.rotations import sixd_to_matrix
-from tedi_core.data.skeleton import Skeleton
+from tedi_core.data.skeleton import Skeleton, SkeletonError
 
 __all__ = ["Command", "CommandError", "Steering", "ease", "wrap"]
 
@@ -167,9 +167,24 @@ class Steering:
         self.max_speed = MAX_SPEED * self.size
         self.chain = skeleton.root_chain()
         self.top_joints = [j for j, p in enumerate(skeleton.parents) if p < 0]
-        self.hips = _hip_line(skeleton)
+        try:
+            self.hips: Tensor | None = _hip_line(skeleton)
+        except (SkeletonError, ValueError):  # no legs found by name: the yaw stays the model's
+            self.hips = None
 
     # -- giving a command -------------------------------------------------------------------
+    def check(
+        self, velocity: Any, facing: Any
+    ) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
+        """(velocity, facing) as floats; CommandError for a value a command cannot take."""
+        v = check_vector("velocity", velocity, self.max_speed)
+        f = check_vector("facing", facing, None)
+        if f is not None and math.hypot(*f) == 0:
+            raise CommandError("facing must be a direction, not [0, 0]")
+        if f is not None and self.hips is None:
+            raise CommandError("this model's skeleton has no hips found by name: no facing")
+        return v, f
+
     def command(
         self,
         velocity: Any,
@@ -186,10 +201,7 @@ class Steering:
         `previous`: the command in force; `buffer` (C, K): the stream's normalised buffer, or
         None while it warms up (it holds noise: the command is then in force at once, with no
         ramp); `pace`: without a velocity, a ground speed (the model keeps the direction)."""
-        v = check_vector("velocity", velocity, self.max_speed)
-        f = check_vector("facing", facing, None)
-        if f is not None and math.hypot(*f) == 0:
-            raise CommandError("facing must be a direction, not [0, 0]")
+        v, f = self.check(velocity, facing)
         if pace is not None and not (math.isfinite(pace) and 0 <= pace <= self.max_speed):
             raise CommandError(f"pace must lie in [0, {self.max_speed:.4g}] units/s, got {pace}")
         pace = None if v is not None else pace
@@ -249,7 +261,9 @@ class Steering:
         disp = raw[:, self.layout.root_xz].mean(dim=0) * self.fps
         return float(disp.norm()), float(torch.atan2(disp[0], disp[1]))
 
-    def _read_facing(self, buffer: Tensor, position: int) -> float:
+    def _read_facing(self, buffer: Tensor, position: int) -> float | None:
+        if self.hips is None:
+            return None
         raw = self.normalizer.denormalize(buffer[:, position : position + READ].T.double().cpu())
         yaw = self.facing(raw)
         return float(torch.atan2(yaw.sin().mean(), yaw.cos().mean()))
@@ -262,6 +276,7 @@ class Steering:
             r = sixd_to_matrix(raw[:, self.layout.joint(j)])
             world = r if world is None else world @ r
         assert world is not None
+        assert self.hips is not None, "facing() needs the hips (Steering.hips)"
         line = world @ self.hips.to(world)  # (N, 3): left hip minus right hip, in the world
         return torch.atan2(-line[:, 2], line[:, 0])  # the ground normal to it, forward
 
@@ -273,6 +288,8 @@ class Steering:
         all of them, the facing from buffer position `facing_from` on."""
         k = x0.shape[1]
         first = max(command.frame - head, 0)
+        if first >= k:
+            return x0
         pos = torch.arange(first, k, device=x0.device)
         pos = pos[free[first:]]
         if pos.numel() == 0:
@@ -280,7 +297,7 @@ class Steering:
         frames = (head + pos).cpu()
         speed, heading, facing = command.target(frames)
         raw = self.normalizer.denormalize(x0[:, pos].T.double())  # (N, C)
-        if facing is not None:  # turned where the model still has levels to follow it
+        if facing is not None and self.hips is not None:  # where the model can still follow
             delta = wrap(facing.to(raw) - self.facing(raw))
             delta = torch.where(pos.cpu() >= facing_from, delta, torch.zeros_like(delta))
             raw = turn(raw[:, None, :], delta, self.top_joints)[:, 0, :]

@@ -92,6 +92,7 @@ from tedi_core.data.labels import NULL, check_ids
 from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.denoiser import Denoiser
+from tedi_core.model.gaits import gaits_of
 from tedi_core.model.rootframe import heading_frame
 from tedi_core.model.schedule import NoiseSchedule, staircase
 from tedi_core.model.traced import TracedNetwork
@@ -341,24 +342,31 @@ class RollingSampler:
 
     # -- live commands (command.py) -----------------------------------------------------------
     def steer(
-        self, stream: Stream, velocity: Any, facing: Any = None, pace: float | None = None
+        self,
+        stream: Stream,
+        velocity: Any,
+        facing: Any = None,
+        pace: float | None = None,
+        frame: int | None = None,
     ) -> int:
         """Steer the root: wanted ground `velocity` [x, z] in units per second and `facing`
         [x, z] (None: where it goes), or without a velocity a `pace` (a ground speed, the
-        direction left to the model); all None hand the motion back to the model. Returns the
-        first frame that answers (head + COMMAND_LEAD). CommandError for values it cannot take."""
+        direction left to the model); all None hand the motion back to the model. It answers
+        from absolute `frame`, at the earliest (and by default) head + COMMAND_LEAD, which it
+        returns. CommandError for values it cannot take."""
         lead = min(self.margin, COMMAND_LEAD)
+        first = stream.head + lead if frame is None else max(stream.head + lead, frame)
         settled = stream.head >= 0 and bool(torch.equal(stream.levels, self.stairs))
         stream.command = self.steering.command(
             velocity,
             facing,
-            stream.head + lead,
+            first,
             stream.command,
             stream.buffer if settled else None,
             lead,
             pace,
         )
-        return stream.head + lead
+        return first
 
     # -- labels -----------------------------------------------------------------------------
     @torch.inference_mode()
@@ -383,6 +391,31 @@ class RollingSampler:
         else:
             stream.label_plan[n] = ids.clone()
         return n
+
+    @torch.inference_mode()
+    def switch_labels(
+        self, stream: Stream, labels: Tensor, frame: int | None = None
+    ) -> tuple[int, float | None]:
+        """A quick switch: frames from `frame` (at the earliest and by default the frame a
+        command answers from) carry `labels`, and unless a velocity is commanded the root is
+        paced at the new action's real ground speed (the checkpoint's speed table,
+        model/gaits.py; an action it does not know releases the pace). The buffer commits to
+        its motion about K frames ahead whatever its labels say; the pace makes the frames
+        that leave it next travel as the new action does. A frame beyond the buffer is a
+        planned change (set_labels), the pace left as it is. Returns (frame, pace in units/s,
+        None where none is set)."""
+        lead = min(self.margin, COMMAND_LEAD)
+        n = stream.head + lead if frame is None else max(stream.head + lead, frame)
+        n = self.set_labels(stream, labels, n)
+        command = stream.command
+        if n >= stream.head + self.k or (command is not None and command.velocity is not None):
+            return n, None  # the command's velocity stands; only its gait changed
+        gaits = gaits_of(self.model.metadata)
+        action = self.model.config.vocabulary.name("action", int(labels[0]))
+        speed = None if gaits is None else gaits.speed_of(action)
+        pace = None if speed is None else speed * self.model.skeleton.size()
+        self.steer(stream, None, None if command is None else command.facing, pace, n)
+        return n, pace
 
     def labels_in_force(self, stream: Stream, frame: int) -> Tensor:
         """(2,) the labels absolute `frame` carries (or will, as planned now)."""

@@ -149,11 +149,14 @@ def tiny_model(window: int = K, skeleton: Skeleton | None = None, smoothing: int
 TINY_VOCAB = Vocabulary(("run", "walk", "wave"), ("happy", "tired"))
 
 
+TINY_GAITS = {"walk": 1.2, "run": 2.6, "wave": 0.05}  # real speeds, sizes/s (model/gaits.py)
+
+
 def tiny_conditioned_model(guidance: float | None = None, smoothing: int = 0) -> TediModel:
     """tiny_model() conditioned on TINY_VOCAB, its label tables random (as if trained: a label
     changes the frames); `guidance` the default scale its metadata advises."""
     base = conditioned(tiny_model(smoothing=smoothing), TINY_VOCAB)
-    metadata = {**base.metadata, "data_fingerprint": "tiny-conditioned"}
+    metadata = {**base.metadata, "data_fingerprint": "tiny-conditioned", "gaits": TINY_GAITS}
     advice = base.advice
     if guidance is not None:
         advice = dataclasses.replace(advice, guidance=guidance)

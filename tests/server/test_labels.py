@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from tedi_core.sampling.sampler import RollingSampler
-from tests.helpers.models import K, tiny_conditioned_model
+from tests.helpers.models import TINY_GAITS, K, tiny_conditioned_model
 from tests.helpers.server import LiveServer, connect, error, frames, hello, make_server
 from tests.helpers.synthetic import clip_bvh
 
@@ -88,17 +88,19 @@ def test_an_unconditioned_models_frames_and_status_carry_no_labels(live: LiveSer
     assert (status["labels"], status["planned"], status["guidance"]) == (None, [], None)
 
 
-def test_a_switch_reaches_the_frames_exactly_from_the_frame_it_returns(cond: LiveServer) -> None:
+def test_a_planned_switch_reaches_the_frames_exactly_from_the_frame_it_returns(
+    cond: LiveServer,
+) -> None:
     s = cond.create(seed=4, action="walk", style="tired")
     with connect(cond.stream_url(s, pace="fast")) as ws:
         hello(ws)
         got = frames(ws, 20)
-        r = put(cond, s, {"action": "run"})
+        r = put(cond, s, {"action": "run", "transition": "planned"})
         assert r.status_code == 200, r.text
         out = r.json()
         n = out["frame"]
         assert (out["action"], out["style"], out["guidance"]) == ("run", "tired", 1.5)
-        assert out["planned_from"] == n - K + 1 and n > 20
+        assert out["planned_from"] == n - K + 1 and n > 20 and out["pace"] is None
         got += frames(ws, n + 10 - 20)
     seen = labels_of(got)
     assert sorted(seen) == list(range(n + 10))
@@ -106,16 +108,43 @@ def test_a_switch_reaches_the_frames_exactly_from_the_frame_it_returns(cond: Liv
     assert all(seen[f] == ("run", "tired") for f in range(n, n + 10))
 
 
+def test_a_quick_switch_relabels_from_the_next_frames_and_paces_the_root(
+    cond: LiveServer,
+) -> None:
+    s = cond.create(seed=4, action="walk")
+    assert first_frame_made(cond, s)["next_seq"] == 1
+    out = put(cond, s, {"action": "run"}).json()  # quick by default: from next_seq + 1
+    info = cond.http.get("/control").json()
+    size, fps = info["size"], info["fps"]
+    assert (out["frame"], out["planned_from"], out["transition"]) == (2, 2, "quick")
+    assert out["pace"] == pytest.approx(TINY_GAITS["run"] * size)
+    with connect(cond.stream_url(s, pace="fast")) as ws:
+        hello(ws)
+        got = frames(ws, 40)
+    assert [m["action"] for m in got[:4]] == ["walk", "walk", "run", "run"]
+    root = torch.tensor([m["root"] for m in got])
+    speed = (root[1:, [0, 2]] - root[:-1, [0, 2]]).norm(dim=1) * fps
+    assert speed[-10:].tolist() == pytest.approx([out["pace"]] * 10, rel=1e-3)  # ramped in
+    past = put(cond, s, {"action": "walk", "frame": 0}).json()  # generated: moved, not refused
+    assert (
+        past["frame"]
+        == cond.http.get(f"/sessions/{s['id']}", headers=cond.auth(s)).json()["next_seq"] + 1
+    )
+
+
 def test_an_earlier_frame_relabels_the_buffer_at_once(cond: LiveServer) -> None:
     s = cond.create(seed=4, action="walk")
     assert first_frame_made(cond, s)["next_seq"] == 1
-    out = put(cond, s, {"action": None, "style": "happy", "frame": 3}).json()
+    body = {"action": None, "style": "happy", "frame": 3, "transition": "planned"}
+    out = put(cond, s, body).json()
     assert out == {
         "frame": 3,
         "planned_from": 1,
         "action": None,
         "style": "happy",
         "guidance": 1.5,
+        "transition": "planned",
+        "pace": None,
     }
     with connect(cond.stream_url(s, pace="fast")) as ws:
         hello(ws)
@@ -153,6 +182,8 @@ def test_a_guidance_change_applies_at_once_and_changes_the_frames(cond: LiveServ
         "action": "run",
         "style": None,
         "guidance": 4.0,
+        "transition": "quick",
+        "pace": None,
     }
     assert cond.http.get(f"/sessions/{s['id']}", headers=cond.auth(s)).json()["guidance"] == 4.0
     streams = []
@@ -172,9 +203,9 @@ def test_every_refusal_has_its_status_and_message(cond: LiveServer, live: LiveSe
     assert "happy, tired" in str(error(put(cond, s, {"style": "grumpy"}), 422)["message"])
     created = error(cond.http.post("/sessions", json={"style": "grumpy"}), 422)
     assert "this model knows: happy, tired" in str(created["message"])
-    past = error(put(cond, s, {"action": "run", "frame": 0}), 409)
-    assert past["error"] == "conflict" and past["earliest_frame"] == nxt
-    assert "already left the buffer" in str(past["message"])
+    past = put(cond, s, {"action": "walk", "frame": 0, "transition": "planned"}).json()
+    assert past["frame"] == nxt  # a frame already generated is moved to the earliest
+    error(put(cond, s, {"action": "run", "transition": "sudden"}), 422)
     for bad in (-1, 10.5, "x"):
         error(put(cond, s, {"guidance": bad}), 422)
     nan = json.dumps({"guidance": float("nan")})  # a NaN literal, as a sloppy client sends it
