@@ -13,6 +13,9 @@ Phases, in one run:
    drift in speed from minute to minute (a shared machine's can be large: bench/README.md)
    falls on both alike; `overhead_rounds` gives each round's ratio, their spread is the
    figure's noise.
+With `steer_hz` every realtime client also steers its session over the WebSocket at that rate
+(a game's stick: its direction turning at STEER_TURN, walk and run speeds in turn every
+STEER_SWITCH_S), so the phase measures what live commands cost the frames.
 Memory: the server's resident set (RSS) when it is up and idle, and its peak while the N
 realtime sessions stream; their difference over N is what a session costs (an upper bound:
 the first session also pays the engine's one-off buffers, so two runs at different N give the
@@ -24,6 +27,8 @@ box as a whole, which is what a one-machine deployment sees.
 from __future__ import annotations
 
 import asyncio
+import json
+import math
 import os
 import statistics
 import threading
@@ -43,6 +48,8 @@ from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings
 
 ROUNDS = 5  # raw / fast alternations behind the overhead figure
+STEER_TURN = math.radians(45.0)  # radians per second a steering client's direction turns
+STEER_SWITCH_S = 3.0  # seconds between a steering client's walk and run
 
 TARGETS = {  # bounds of report["targets"] (bench/README.md, `targets`)
     "gap_ms_p99": 50.0,
@@ -57,6 +64,7 @@ class ClientLog:
     arrivals: list[float] = field(default_factory=list)
     seqs: list[int] = field(default_factory=list)
     error: str | None = None
+    commands: int = 0  # control messages sent
 
 
 def rss_mb(pid: int) -> float | None:
@@ -115,6 +123,7 @@ async def _client(
     s: int,
     log: ClientLog,
     labels: dict[str, Any],
+    steer_hz: float | None = None,
 ) -> None:
     try:
         async with http:
@@ -126,21 +135,44 @@ async def _client(
             r.raise_for_status()
             made = r.json()
             stream = f"{ws_url}{made['stream']}?token={made['token']}&pace={pace}"
+            gaits = (await http.get("/control")).json()["gaits"] if steer_hz else {}
             async with connect(stream, max_queue=64) as ws:
                 await ws.recv()  # hello
+                steering = None
+                if steer_hz:
+                    speeds = (gaits.get("walk", 100.0), gaits.get("run", 250.0))
+                    steering = asyncio.create_task(_steer(ws, steer_hz, speeds, log))
                 end: float | None = None
                 while end is None or time.perf_counter() < end:
                     msg = decode_message(await ws.recv())
+                    if msg.get("type") != "frame":
+                        log.error = f"the server answered a command: {msg}"
+                        continue
                     now = time.perf_counter()
                     if end is None:
                         end = now + seconds
                     log.arrivals.append(now)
                     log.seqs.append(int(msg["seq"]))
+                if steering is not None:
+                    steering.cancel()
             await http.delete(
                 f"/sessions/{made['id']}", headers={"Authorization": f"Bearer {made['token']}"}
             )
     except Exception as err:  # reported, not raised: one failed client must not hide the rest
         log.error = f"{type(err).__name__}: {err}"
+
+
+async def _steer(ws: Any, hz: float, speeds: tuple[float, float], log: ClientLog) -> None:
+    """Send control messages at `hz` until cancelled (the module doc)."""
+    start = time.perf_counter()
+    while True:
+        t = time.perf_counter() - start
+        speed = speeds[int(t / STEER_SWITCH_S) % 2]
+        angle = STEER_TURN * t
+        velocity = [speed * math.sin(angle), speed * math.cos(angle)]
+        await ws.send(json.dumps({"type": "control", "velocity": velocity, "facing": None}))
+        log.commands += 1
+        await asyncio.sleep(1 / hz)
 
 
 async def _phase(
@@ -151,6 +183,7 @@ async def _phase(
     s: int,
     seeded: bool,
     labels: dict[str, Any],
+    steer_hz: float | None = None,
 ) -> list[ClientLog]:
     ws_url = "ws" + url[4:]
     logs = [ClientLog() for _ in range(sessions)]
@@ -160,7 +193,7 @@ async def _phase(
     clients = [httpx.AsyncClient(base_url=url, timeout=30) for _ in range(sessions)]
     await asyncio.gather(
         *(
-            _client(http, ws_url, pace, seconds, i if seeded else None, s, log, labels)
+            _client(http, ws_url, pace, seconds, i if seeded else None, s, log, labels, steer_hz)
             for i, (http, log) in enumerate(zip(clients, logs, strict=True))
         )
     )
@@ -206,6 +239,7 @@ def bench_server(
     seeded: bool = False,
     action: str | None = None,
     guidance: float | None = None,
+    steer_hz: float | None = None,
 ) -> dict[str, Any]:
     """Clients create their sessions as a game would, with no seed (so from the server's warm
     pool, engine.py), or with `seeded` each with its own seed (warmed from scratch); with
@@ -228,6 +262,7 @@ def bench_server(
             frames_per_step,
             seeded,
             labels,
+            steer_hz,
         )
     errors = [x.error for x in realtime + [y for logs in fast for y in logs] if x.error]
     if errors:
@@ -259,6 +294,8 @@ def bench_server(
         "frames_per_step": frames_per_step,
         "seeded": seeded,
         "labels": labels,
+        "steer_hz": steer_hz,
+        "control_messages_sent": sum(x.commands for x in realtime),
         "fps_per_session_min": round(min(fps), 2),
         "fps_per_session_median": round(statistics.median(fps), 2),
         "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
@@ -299,6 +336,7 @@ def _measure(
     s: int,
     seeded: bool,
     labels: dict[str, Any],
+    steer_hz: float | None,
 ) -> tuple[
     list[float],
     list[ClientLog],
@@ -332,7 +370,9 @@ def _measure(
     _wait_idle(pid)  # a server that has just started is still tracing and filling its pool
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
-        realtime = asyncio.run(_phase(url, sessions, "realtime", seconds, s, seeded, labels))
+        realtime = asyncio.run(
+            _phase(url, sessions, "realtime", seconds, s, seeded, labels, steer_hz)
+        )
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
     raw, fast = [], []

@@ -13,6 +13,10 @@
 #   action       TEDI_ACTION       --tedi-action       the session's action label ("": none;
 #                                                      GET /labels lists a model's)
 #   style        TEDI_STYLE        --tedi-style        the session's style label ("": none)
+#   steer        TEDI_STEER        --tedi-steer        input actions to hold, joined by +
+#                                                      (tedi_right+tedi_run; steer.gd), as if
+#                                                      a player held them: from the first frame
+#   steer_frames TEDI_STEER_FRAMES --tedi-steer-frames for this many frames, then let go
 #   headless     TEDI_HEADLESS     --tedi-headless     quit when done; on by itself in
 #                                                      godot3-server (OS name "Server")
 #
@@ -36,6 +40,8 @@ const SOURCES := {
 	"api_key": ["TEDI_API_KEY", "--tedi-api-key"],
 	"action": ["TEDI_ACTION", "--tedi-action"],
 	"style": ["TEDI_STYLE", "--tedi-style"],
+	"steer": ["TEDI_STEER", "--tedi-steer"],
+	"steer_frames": ["TEDI_STEER_FRAMES", "--tedi-steer-frames"],
 	"headless": ["TEDI_HEADLESS", "--tedi-headless"],
 }
 
@@ -98,6 +104,8 @@ func _check() -> String:
 	values["url"] = values["url"].rstrip("/")
 	if values["frames"] < 0 or values["timeout_s"] < 0.0 or values["print_every"] < 1:
 		return "frames and timeout must not be negative, print_every at least 1"
+	if values["steer_frames"] < 1:
+		return "steer_frames must be at least 1"
 	if not (values["pace"] in PACES):
 		return "pace must be one of %s, got %s" % [PACES, values["pace"]]
 	return ""

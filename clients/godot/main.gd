@@ -1,12 +1,14 @@
 # TEDi Stream client: fetches GET /skeleton and builds a Skeleton from it, creates a session
 # (POST /sessions), reads the session's frames over a WebSocket as JSON and poses the Skeleton
-# with each one (README.md). Headless it prints a line per `print_every` frames and, once the
-# frame budget is met, a TEDI_GODOT_OK summary, then quits with 0; on any failure it prints
-# TEDI_GODOT_FAIL and quits with 1. In a window it draws the bones and follows the character.
+# with each one (README.md); the input map steers the character over the same WebSocket
+# (steer.gd). Headless it prints a line per `print_every` frames and, once the frame budget is
+# met, a TEDI_GODOT_OK summary, then quits with 0; on any failure it prints TEDI_GODOT_FAIL and
+# quits with 1. In a window it draws the bones and follows the character.
 extends Spatial
 
 const Config = preload("res://config.gd")
 const Rig = preload("res://rig.gd")
+const Steer = preload("res://steer.gd")
 const PROTOCOL := 1
 const CAMERA_OFFSET := Vector3(0, 110, 420)  # cm behind and above the root
 
@@ -22,6 +24,7 @@ export var style := ""  # the session's style label; "": none
 
 var settings := {}
 var rig = Rig.new()
+var steer = Steer.new()
 var http := HTTPRequest.new()
 var ws: WebSocketClient
 var session := {}  # the POST /sessions reply: id, token, stream, ...
@@ -44,7 +47,7 @@ func _ready() -> void:
 		"url": server_url, "frames": frame_budget, "timeout_s": timeout_s,
 		"print_every": print_every, "seed": session_seed, "pace": pace,
 		"check": check_positions, "api_key": "", "headless": false, "action": action,
-		"style": style,
+		"style": style, "steer": "", "steer_frames": 60,
 	}
 	var err: String = config.resolve(defaults, OS.get_cmdline_args(), OS.get_name() == "Server")
 	settings = config.values
@@ -52,6 +55,11 @@ func _ready() -> void:
 	if err != "":
 		_fail(err)
 		return
+	steer.add_actions()
+	for held in _held_actions():
+		if not InputMap.has_action(held):
+			_fail("--tedi-steer: no input action %s (steer.gd lists them)" % held)
+			return
 	rig.skeleton.name = "Rig"
 	add_child(rig.skeleton)
 	if not settings["headless"]:
@@ -62,6 +70,10 @@ func _ready() -> void:
 func _process(_delta: float) -> void:
 	if ws != null:
 		ws.poll()
+	if stream_ms > 0 and not done:
+		var message = steer.update($Camera.global_transform.basis, OS.get_ticks_msec())
+		if typeof(message) == TYPE_DICTIONARY:
+			_send(message)
 	var elapsed := (OS.get_ticks_msec() - started_ms) / 1000.0
 	if not done and settings["timeout_s"] > 0.0 and elapsed > settings["timeout_s"]:
 		_fail("timed out after %.1f s with %d frames" % [elapsed, frames])
@@ -96,6 +108,11 @@ func _start() -> void:
 		return
 	session = reply["body"]
 	_report("TEDI_GODOT_SESSION id=%s fps=%s" % [session["id"], session["fps"]])
+	reply = yield(_request(HTTPClient.METHOD_GET, "/control", null), "completed")
+	if reply["error"] != "":  # a server without live steering: the fallback speeds
+		printerr("TEDI_GODOT_WARNING ", reply["error"])
+	steer.set_speeds(reply["body"])
+	_report("TEDI_GODOT_STEER walk=%.1f run=%.1f" % [steer.walk, steer.run])
 	_open_stream()
 
 
@@ -163,6 +180,19 @@ func _open_stream() -> void:
 
 func _on_open(_protocol: String) -> void:
 	stream_ms = OS.get_ticks_msec()
+	ws.get_peer(1).set_write_mode(WebSocketPeer.WRITE_MODE_TEXT)  # control messages are text
+
+
+# One control message (steer.gd) on the stream's WebSocket.
+func _send(message: Dictionary) -> void:
+	var err: int = ws.get_peer(1).put_packet(to_json(message).to_utf8())
+	if err != OK:
+		printerr("TEDI_GODOT_WARNING could not send a control message (error %d)" % err)
+		return
+	var v = message["velocity"]
+	var velocity: String = "none" if typeof(v) == TYPE_NIL else "%.1f,%.1f" % [v[0], v[1]]
+	if settings["headless"]:
+		print("TEDI_GODOT_CONTROL seq=%d velocity=%s" % [next_seq - 1, velocity])
 
 
 func _on_error() -> void:
@@ -194,6 +224,10 @@ func _on_data() -> void:
 				_on_hello(message)
 			"frame":
 				_on_frame(message)
+			"error":  # a control message the server refused; the stream goes on
+				var why := "%s refused: %s" % [message.get("for"), message.get("message")]
+				printerr("TEDI_GODOT_WARNING ", why)
+				_status(why)
 
 
 func _on_hello(hello: Dictionary) -> void:
@@ -218,6 +252,7 @@ func _on_frame(frame: Dictionary) -> void:
 		_fail(err)
 		return
 	frames += 1
+	_hold_actions()
 	if settings["check"]:
 		max_error = max(max_error, rig.position_error(frame.get("positions")))
 	if frames == 1 or frames % settings["print_every"] == 0:
@@ -226,6 +261,21 @@ func _on_frame(frame: Dictionary) -> void:
 		_show(seq)
 	if frames == settings["frames"]:
 		_finish()
+
+
+# --tedi-steer (a headless run's stand-in for a player): hold its input actions from the first
+# frame for steer_frames frames, then let go.
+func _hold_actions() -> void:
+	for held in _held_actions():
+		if frames == 1:
+			Input.action_press(held)
+		elif frames == 1 + settings["steer_frames"]:
+			Input.action_release(held)
+
+
+func _held_actions() -> PoolStringArray:
+	var names: String = settings.get("steer", "")
+	return names.split("+", false)
 
 
 # One line: the root bone's pose rotation and global position as the Skeleton holds them, and
@@ -250,6 +300,8 @@ func _finish() -> void:
 		frames, rig.names.size(), seconds, first_seq, next_seq - 1]
 	if settings["check"]:
 		line += " max_error=%.6f" % max_error
+	if steer.count > 0:
+		line += " controls=%d" % steer.count
 	_report(line)
 	_end(0)
 

@@ -61,6 +61,11 @@ export class Api {
     return this.request("GET", "/labels", undefined, { auth: false });
   }
 
+  /** Live steering's limits: {max_speed, gaits: {walk, run, ...}, units, fps}. */
+  control() {
+    return this.request("GET", "/control", undefined, { auth: false });
+  }
+
   createSession(body) {
     const headers = this.apiKey ? { "X-API-Key": this.apiKey } : {};
     return this.request("POST", "/sessions", body, { auth: false, headers });

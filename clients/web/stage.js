@@ -159,6 +159,15 @@ export class Stage {
     return ray.ray.intersectPlane(this.plane, new THREE.Vector3());
   }
 
+  /** The camera's forward direction on the ground, a unit [x, z] (its up, when it looks
+   * straight down): steering is relative to it. */
+  groundForward() {
+    const d = this.controls.target.clone().sub(this.camera.position);
+    if (Math.hypot(d.x, d.z) < 1e-6 * d.length()) d.set(0, 1, 0).applyQuaternion(this.camera.quaternion);
+    const n = Math.hypot(d.x, d.z) || 1;
+    return [d.x / n, d.z / n];
+  }
+
   /** Move camera and target with the character (root), smoothed over about 0.25 s. */
   follow(root, dt) {
     const goal = new THREE.Vector3(root.x, Math.max(root.y - this.size * 0.1, this.size * 0.3), root.z);

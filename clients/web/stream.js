@@ -1,4 +1,5 @@
-// One session's frame stream over a WebSocket (docs/protocol.md, section 4), with resume.
+// One session's frame stream over a WebSocket (docs/protocol.md, section 4), with resume; the
+// same socket carries the viewer's control messages the other way (steer.js).
 //
 // Policy: a socket that drops for any reason but the final ones below is reopened after a
 // back-off (0.5 s doubling to 5 s) with resume=<last seq received>, so no frame is lost or
@@ -63,6 +64,13 @@ export class FrameStream {
     this.setState("closed");
   }
 
+  /** Send one message (a control message) as JSON text; false unless the socket is open. */
+  send(message) {
+    if (!this.socket || this.socket.readyState !== WebSocket.OPEN) return false;
+    this.socket.send(JSON.stringify(message));
+    return true;
+  }
+
   open() {
     const resume = this.resumable && this.stats.seq >= 0 ? this.stats.seq : null;
     this.resumable = true;
@@ -94,6 +102,11 @@ export class FrameStream {
     }
     if (message.type === "hello") {
       if (this.handlers.onHello) this.handlers.onHello(message);
+      return;
+    }
+    if (message.type === "error") {
+      // A message of ours the server refused (a control message); the stream goes on.
+      this.error(`${message.for || "stream"} refused: ${message.message}`);
       return;
     }
     if (message.type !== "frame") return;

@@ -1,6 +1,6 @@
 // The TEDi Stream browser viewer: one session's stream drawn live, and the controls that steer
-// it (primer, guide, path, and a conditioned model's action, style and guidance). Served by
-// tedi-serve at /viewer/; talks to the same origin.
+// it (live steering with the keys or a gamepad, primer, guide, path, and a conditioned model's
+// action, style and guidance). Served by tedi-serve at /viewer/; talks to the same origin.
 //
 // Query parameters: ?autostart=1 starts a session on load; ?session=ID&token=T watches an
 // existing session (another client's, e.g. a game's) without owning it.
@@ -10,6 +10,7 @@ import { Api, ApiError, withEarliest } from "./api.js";
 import { resample } from "./path.js";
 import { Rig } from "./rig.js";
 import { Stage } from "./stage.js";
+import { Steering } from "./steer.js";
 import { FrameStream } from "./stream.js";
 
 const GUIDE_LEAD_S = 3; // a guide plays this long after the frame on screen
@@ -19,6 +20,7 @@ const GUIDE_LEAD_S = 3; // a guide plays this long after the frame on screen
 const PATH_SLACK = 3;
 const MAX_MESSAGES = 6;
 const HUD_INTERVAL_MS = 100;
+const ACTUAL_S = 0.5; // the root's actual ground velocity is measured over this much stream time
 const $ = (id) => document.getElementById(id);
 
 function describe(label, err) {
@@ -44,6 +46,12 @@ class Viewer {
     this.trajectory = null; // {start, last}
     this.labels = null; // GET /labels: {conditioned, actions, styles, guidance}
     this.switched = null; // the last PUT labels answer: {frame, planned_from, action, style}
+    this.control = null; // GET /control: {max_speed, gaits, units, fps}
+    this.steering = new Steering(
+      (message) => this.stream !== null && this.stream.send(message),
+      () => (this.stage ? this.stage.groundForward() : [0, -1]),
+    );
+    this.track = []; // [seq, x, z] of the root over the last ACTUAL_S of frames
     this.draft = []; // the path being drawn, [[x, z], ...]
     this.drawing = false;
     this.errors = [];
@@ -72,6 +80,8 @@ class Viewer {
     $("path-speed").value = String(Math.max(1, Math.round((this.rig.size * 0.7) / 10) * 10));
     await this.loadClips();
     await this.loadLabels();
+    await this.loadControl();
+    this.steering.listen(window);
     this.ready = true;
     this.updateControls();
     requestAnimationFrame((t) => this.tick(t));
@@ -94,6 +104,7 @@ class Viewer {
     on("path-send", "click", "POST trajectory", () => this.sendPath());
     on("path-clear", "click", "path", async () => this.clearPath());
     on("labels-send", "click", "PUT labels", () => this.sendLabels());
+    on("steer-release", "click", "control", async () => this.steering.release());
     for (const id of ["primer-file", "guide-file", "guide-clip"])
       $(id).addEventListener("change", () => this.updateControls());
     $("follow").addEventListener("change", (e) => this.stage && (this.stage.following = e.target.checked));
@@ -138,6 +149,23 @@ class Viewer {
     $("labels-note").hidden = this.labels.conditioned;
   }
 
+  async loadControl() {
+    try {
+      this.control = await this.api.control();
+    } catch (err) {
+      this.report(describe("GET /control", err));
+    }
+    this.steering.setSpeeds(this.control);
+    const { walk, run } = this.steering.speeds;
+    const units = this.units();
+    $("steer-speeds").textContent = `walk ${Math.round(walk)}, run ${Math.round(run)} ${units}/s`;
+  }
+
+  /** The model's length unit ("cm" for the bundled model), as GET /control names it. */
+  units() {
+    return (this.control && this.control.units) || "units";
+  }
+
   /** The drop-downs' labels and the guidance, as request fields ("(none)" is null). */
   chosenLabels() {
     const guidance = Number($("label-guidance").value);
@@ -171,6 +199,8 @@ class Viewer {
     this.switched = null;
     this.stage.clearTrail();
     this.stage.showSent([]);
+    this.track = [];
+    this.steering.reset(true);
     this.stream = new FrameStream(this.api, created.stream, {
       onFrame: (frame) => this.onFrame(frame),
       onHello: (hello) => (this.fps = hello.fps),
@@ -186,6 +216,7 @@ class Viewer {
     const { id, owned } = this.session;
     this.stream.stop();
     clearInterval(this.poll);
+    this.steering.reset(false);
     this.session = null;
     this.updateControls();
     if (owned) await this.api.deleteSession(id);
@@ -196,9 +227,22 @@ class Viewer {
     if (this.jumpAt !== null && frame.seq >= this.jumpAt) {
       this.jumpAt = null; // the new primer's motion starts here, at its own root position
       this.stage.clearTrail();
+      this.track = [];
       this.snap = true;
     }
     this.stage.addTrail(frame.root);
+    this.track.push([frame.seq, frame.root[0], frame.root[2]]);
+    while (this.track.length > 2 && this.track[0][0] < frame.seq - ACTUAL_S * this.fps) this.track.shift();
+  }
+
+  /** The root's ground velocity [vx, vz] over the last ACTUAL_S of the frames received, in
+   * units per stream second (seq / fps), so late or bunched arrivals do not change it. */
+  actualVelocity() {
+    if (this.track.length < 2) return [0, 0];
+    const [s0, x0, z0] = this.track[0];
+    const [s1, x1, z1] = this.track[this.track.length - 1];
+    const dt = (s1 - s0) / this.fps;
+    return dt > 0 ? [(x1 - x0) / dt, (z1 - z0) / dt] : [0, 0];
   }
 
   currentSeq() {
@@ -316,6 +360,7 @@ class Viewer {
       this.stage.follow(this.rig.rootPosition(), this.snap ? 10 : dt);
       this.snap = false;
     }
+    this.steering.update(); // the gamepad, and a camera that turned under a held key
     this.stage.render();
     window.tediStats = this.stats();
     if (now - this.hudAt > HUD_INTERVAL_MS) {
@@ -348,6 +393,11 @@ class Viewer {
           ? { action: this.latest.action, style: this.latest.style }
           : null,
       switched: this.switched,
+      commanded: this.steering.sent && [...this.steering.sent], // the last velocity sent
+      actual: this.actualVelocity(),
+      controls: this.steering.count, // control messages sent this session
+      lastControl: this.steering.last,
+      speeds: { ...this.steering.speeds },
       errors: [...this.errors],
       characterBox:
         this.rig && this.rig.posed
@@ -375,6 +425,16 @@ class Viewer {
     $("stat-guide").textContent = this.guideText(st.seq);
     $("stat-path").textContent = this.pathText(st.seq);
     $("stat-labels").textContent = this.labelsText(st);
+    $("stat-steer").textContent = this.steerText(st);
+    $("steer-release").disabled = !this.session || (st.commanded === null && this.steering.wanted === null);
+  }
+
+  steerText(st) {
+    if (!this.stream) return "-";
+    const units = this.units();
+    const v = (xz) => `${Math.round(Math.hypot(xz[0], xz[1]))} (${xz.map((c) => Math.round(c)).join(", ")})`;
+    const asked = st.commanded ? `cmd ${v(st.commanded)}` : "the model's";
+    return `${asked} · actual ${v(st.actual)} ${units}/s`;
   }
 
   labelsText(st) {

@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sampler(sub)
     _add_server(sub)
     _add_soak(sub)
+    _add_response(sub)
     return parser
 
 
@@ -153,6 +154,13 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         type=float,
         help="every session's classifier-free guidance scale (w != 1 doubles its network rows)",
     )
+    p.add_argument(
+        "--steer-hz",
+        type=float,
+        metavar="HZ",
+        help="every realtime client also steers its session over the WebSocket this many "
+        "times a second (a turning stick, walk and run in turn every 3 s)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
 
@@ -178,6 +186,80 @@ def _add_soak(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--plot", help="draw RSS, step latency and fps over time to this PNG")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(run=_run_soak)
+
+
+def _add_response(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "response",
+        help="how fast a stream answers live commands and label switches (frames, jerk, skating)",
+        description="Run walk->run, run->walk, walk->stand, stand->walk, a 90-degree turn and a "
+        "reversal, by live command and by quick label switch, one stream each per seed, foot "
+        "lock on: frames from the request to half-way and to 90 %% of the new ground speed (or "
+        "direction), peak jerk and foot skating over the 2 s after it against the real data, "
+        "and the steady speed against the command (tedi_core/evaluation/response.py). Without "
+        "--data the real references and the verdict are left out. Exit code 1 when a bar fails.",
+    )
+    p.add_argument("--checkpoint", help="a conditioned model file (default: the bundled one)")
+    p.add_argument("--data", help="the data the model was trained on (real jerk and skating)")
+    p.add_argument("--seeds", default="5", help="comma-separated stream seeds (default 5)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--json", action="store_true", help="print the whole report as JSON")
+    p.add_argument("--out", help="also write the JSON report to this file")
+    p.set_defaults(run=_run_response)
+
+
+def _run_response(args: argparse.Namespace) -> int:
+    from tedi_core.data.dataset import load_corpus
+    from tedi_core.evaluation.response import response_bench
+
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
+    try:
+        seeds = tuple(int(s) for s in args.seeds.split(","))
+    except ValueError:
+        raise ValueError(
+            f"--seeds takes integers separated by commas, got {args.seeds!r}"
+        ) from None
+    model = load_model(args.checkpoint)
+    corpus = None if args.data is None else load_corpus(args.data, fps=model.config.fps)
+    print(f"stepping {len(seeds)} seed(s) of every case as one batch...", file=sys.stderr)
+    report = response_bench(
+        model,
+        seeds,
+        corpus,
+        on_case=lambda r: print(
+            f"measured {r['case']} by {r['mode']}, seed {r['seed']}", file=sys.stderr, flush=True
+        ),
+    )
+    report["threads"] = torch.get_num_threads()
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_response(report)
+    return 0 if report["passed"] is not False else 1
+
+
+def _print_response(report: dict[str, object]) -> None:
+    """The worst over seeds of each case (bars in the header)."""
+    print(
+        f"{'case':>11} {'by':>8} {'half':>5} {'90%':>5} {'speed err':>9} {'jerk':>6} "
+        f"{'skating':>8}  ok   (bars: half <= 15, 90% <= 45, err <= 0.15, x real <= 1.5)"
+    )
+    rows = report["summary"]
+    assert isinstance(rows, list)
+
+    def cell(row: dict[str, object], key: str, width: int) -> str:
+        value = row.get(key)
+        return f"{'-' if value is None else value:>{width}}"
+
+    for r in rows:
+        print(
+            f"{r['case']:>11} {r['mode']:>8} {cell(r, 'half', 5)} {cell(r, 'ninety', 5)} "
+            f"{cell(r, 'steady_error', 9)} {cell(r, 'jerk_ratio', 6)} "
+            f"{cell(r, 'skating_ratio', 8)}  {'yes' if r['passed'] else 'NO'}"
+        )
 
 
 def _run_soak(args: argparse.Namespace) -> int:
@@ -219,6 +301,7 @@ def _run_server(args: argparse.Namespace) -> int:
         seeded=args.seeded,
         action=args.action,
         guidance=args.guidance,
+        steer_hz=args.steer_hz,
     )
     if args.json:
         print(json.dumps(report, indent=2))

@@ -114,22 +114,29 @@ def real_gaits(corpus: Corpus, actions: set[str]) -> RealGaits:
 
 def response_bench(
     model: TediModel,
-    seed: int = 5,
+    seeds: tuple[int, ...] = (5,),
     corpus: Corpus | None = None,
     cases: tuple[Case, ...] = CASES,
     modes: tuple[str, ...] = MODES,
     on_case: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """The report of every case and mode (the module doc); `corpus`: the real data."""
+    """The report of every case, mode and seed (the module doc), all streams stepped as one
+    batch; `corpus`: the real data (None: no real references, no verdict)."""
     gaits = gaits_of(model.metadata)
     if gaits is None or not model.config.vocabulary:
         raise ValueError("the response bench needs a conditioned model with a gait speed table")
     sampler = RollingSampler(model, 1)
     involved = {g for c in cases for g in (c.before, c.after) if g is not None}
     real = None if corpus is None else real_gaits(corpus, involved)
-    runs = [(c, m) for c in cases for m in modes if not (m == "label" and c.turn)]
+    runs = [
+        (c, m, seed)
+        for seed in seeds
+        for c in cases
+        for m in modes
+        if not (m == "label" and c.turn)
+    ]
     streams, requests = [], []
-    for case, mode in runs:
+    for case, mode, seed in runs:
         st, request = _setup(sampler, gaits, case, mode, seed)
         streams.append(st)
         requests.append(request)
@@ -137,24 +144,48 @@ def response_bench(
     features = _step(sampler, streams, requests)
     seconds = time.perf_counter() - started
     rows = []
-    for (case, mode), feats in zip(runs, features, strict=True):
+    for (case, mode, seed), feats in zip(runs, features, strict=True):
         motion = decode_generated(model, feats, None, FootLockConfig())
-        row = _measure(model, gaits, case, mode, motion, real)
+        row = {"seed": seed, **_measure(model, gaits, case, mode, motion, real)}
         rows.append(row)
         if on_case is not None:
             on_case(row)
+    summary = _summary(rows)
     return {
-        "seed": seed,
+        "seeds": list(seeds),
         "frames_per_step": 1,
         "lead_frames": LEAD,
         "after_frames": AFTER,
         "bars": BARS,
         "real": None if real is None else _real_json(real),
+        "summary": summary,
         "cases": rows,
         "extra_forward_passes_per_command": 0,
         "seconds": round(seconds, 1),
-        "passed": all(r["passed"] for r in rows) if real is not None else None,
+        "passed": all(r["passed"] for r in summary) if real is not None else None,
     }
+
+
+def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per case and mode, the worst over seeds of each figure (None: a crossing never came)."""
+    out = []
+    keys = sorted({(r["case"], r["mode"]) for r in rows}, key=lambda k: _order(*k))
+    for case, mode in keys:
+        group = [r for r in rows if (r["case"], r["mode"]) == (case, mode)]
+        worst: dict[str, Any] = {"case": case, "mode": mode, "seeds": len(group)}
+        for key in ("half", "ninety"):
+            values = [r[key] for r in group]
+            worst[key] = None if None in values else max(values)
+        for key in ("steady_error", "jerk_ratio", "jerk_ratio_all_data", "skating_ratio"):
+            values = [r[key] for r in group if r.get(key) is not None]
+            worst[key] = max(values) if values else None
+        worst["passed"] = all(r["passed"] for r in group)
+        out.append(worst)
+    return out
+
+
+def _order(case: str, mode: str) -> tuple[int, int]:
+    return [c.name for c in CASES].index(case), list(MODES).index(mode)
 
 
 def _velocity(speed: float, angle: float) -> tuple[float, float]:

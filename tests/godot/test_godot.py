@@ -4,7 +4,8 @@ Each test starts a server on loopback with a tiny model, runs the project with a
 and reads back what it printed (clients/godot/README.md, "Headless"):
 
     TEDI_GODOT_FRAME seq=S bone=NAME quat=w,x,y,z root=x,y,z leaf=NAME pos=x,y,z
-    TEDI_GODOT_OK frames=N bones=J seconds=S first_seq=A last_seq=B [max_error=E]
+    TEDI_GODOT_CONTROL seq=S velocity=x,z|none        (each control message, steer.gd)
+    TEDI_GODOT_OK frames=N bones=J seconds=S first_seq=A last_seq=B [max_error=E] [controls=C]
 
 Skips where godot3-server is not on PATH (Debian: apt-get install godot3-server).
 """
@@ -12,6 +13,7 @@ Skips where godot3-server is not on PATH (Debian: apt-get install godot3-server)
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import shutil
 import socket
@@ -202,3 +204,36 @@ def test_headless_client_asks_for_labels_and_prints_them(tmp_path: Path) -> None
         refused = run_godot(live.url, "--tedi-action=fly", data_home=tmp_path)
         assert refused.returncode == 1
         assert "unknown action 'fly'" in refused.stderr
+
+
+def test_headless_client_steers_with_its_input_actions(live: LiveServer, tmp_path: Path) -> None:
+    """--tedi-steer holds tedi_right (D, the right arrow, the stick right) for 60 frames, as a
+    player would: one control message to the camera's right (+x: main.tscn's camera looks down
+    -z) at walk speed, the root goes that way at about that speed, and letting go sends a stop."""
+    run = run_godot(
+        live.url,
+        "--tedi-frames=105",
+        "--tedi-print-every=5",
+        "--tedi-timeout=30",
+        "--tedi-steer=tedi_right",
+        "--tedi-steer-frames=60",
+        data_home=tmp_path,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "TEDI_GODOT_WARNING" not in run.stderr
+    lines = run.stdout.splitlines()
+    speeds = next(fields(x) for x in lines if x.startswith("TEDI_GODOT_STEER "))
+    assert speeds == {"walk": "120.0", "run": "260.0"}  # no speed table: the fallbacks
+    sent = [fields(x) for x in lines if x.startswith("TEDI_GODOT_CONTROL ")]
+    assert [c["velocity"] for c in sent] == ["120.0,0.0", "0.0,0.0"]  # a held key sends once
+    assert int(sent[1]["seq"]) >= 55  # let go after 60 frames (the seq it had reached)
+    assert run.summary is not None and run.summary["controls"] == "2"
+    root = {int(f["seq"]): [float(v) for v in f["root"].split(",")] for f in run.frames}
+    vx, vz = root[59][0] - root[29][0], root[59][2] - root[29][2]  # over 1 s, past the ramp
+    assert 60 < vx < 180 and abs(vz) < 0.3 * vx, (vx, vz)
+    still = math.dist(root[104][::2], root[94][::2]) * 3  # units/s over the last 1/3 s
+    assert still < 30, f"still moving at {still:.0f} units/s after the stop"
+
+    refused = run_godot(live.url, "--tedi-steer=tedi_jump", data_home=tmp_path)
+    assert refused.returncode == 1
+    assert "TEDI_GODOT_FAIL --tedi-steer: no input action tedi_jump" in refused.stderr

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from unittest.mock import ANY
 
 import httpx
 import pytest
@@ -254,3 +256,133 @@ def test_viewer_disables_the_label_controls_for_an_unconditioned_model(page: Pag
     assert page.evaluate("document.getElementById('labels-note').hidden") is False
     assert page.evaluate(f"{STATS}.labels") is None
     page.wait_for("document.getElementById('stat-labels').innerText.includes('no labels')", 5)
+
+
+# -- live steering (clients/web/steer.js) ----------------------------------------------------
+KEYS = {"KeyD": ("d", 68), "KeyW": ("w", 87), "KeyR": ("r", 82)}
+
+
+def key(page: Page, kind: str, code: str) -> None:
+    """A real key event (kind: keyDown or keyUp) of the key at `code`, as the keyboard sends it
+    (no auto-repeat: a key held down sends one keyDown)."""
+    name, vk = KEYS[code]
+    page.send(
+        "Input.dispatchKeyEvent",
+        {"type": kind, "code": code, "key": name, "windowsVirtualKeyCode": vk},
+    )
+
+
+def root_at(page: Page) -> tuple[int, float, float]:
+    """The newest frame's seq and root ground position (x, z)."""
+    seq, root = page.evaluate("[window.tediViewer.latest.seq, window.tediViewer.latest.root]")
+    return seq, root[0], root[2]
+
+
+def unit(v: list[float]) -> list[float]:
+    n = math.hypot(*v)
+    assert n > 0, v
+    return [c / n for c in v]
+
+
+def server_control(live: LiveServer, page: Page, sid: str) -> object:
+    token = page.evaluate("window.tediViewer.api.token")
+    return live.http.get(f"/sessions/{sid}", params={"token": token}).json()["control"]
+
+
+def test_viewer_steers_with_a_held_key_then_stops_and_releases(
+    page: Page, live: LiveServer
+) -> None:
+    """D held: one control message to the camera's right at walk speed, and the root goes that
+    way at about that speed; let go: a stop; R: velocity null, the model's motion again."""
+    stats = page.evaluate(STATS)
+    walk = stats["speeds"]["walk"]
+    assert walk == 120  # the tiny model has no speed table: the fallback
+    assert stats["commanded"] is None and stats["controls"] == 0
+    fx, fz = page.evaluate("window.tediViewer.stage.groundForward()")
+    right = [-fz, fx]  # D: the camera's right on the ground
+    key(page, "keyDown", "KeyD")
+    commanded = page.wait_for(f"{STATS}.commanded", timeout=10)
+    assert abs(math.hypot(*commanded) - walk) < 1
+    assert sum(a * b for a, b in zip(unit(commanded), right, strict=True)) > 0.999
+    start = root_at(page)
+    # Past the ramp (at most 0.8 s) and the command's lead, measure 1.5 s of stream frames.
+    page.wait_for(f"{STATS}.seq >= {start[0] + 30}", timeout=30)
+    a = root_at(page)
+    page.wait_for(f"{STATS}.seq >= {a[0] + 45}", timeout=30)
+    b = root_at(page)
+    stats = page.evaluate(STATS)
+    key(page, "keyUp", "KeyD")
+    seconds = (b[0] - a[0]) / 30
+    moved = [(b[1] - a[1]) / seconds, (b[2] - a[2]) / seconds]
+    along = sum(m * r for m, r in zip(moved, right, strict=True))
+    assert along > 0.9 * math.hypot(*moved), f"went {moved}, told {commanded}"
+    assert 0.5 * walk < along < 1.5 * walk, f"{along:.0f} units/s along, walk {walk}"
+    assert sum(m * r for m, r in zip(stats["actual"], right, strict=True)) > 0.5 * walk
+    assert stats["controls"] == 1, "a held key sends once"
+    hud = page.evaluate("document.getElementById('stat-steer').innerText")
+    assert hud.startswith(f"cmd {round(math.hypot(*commanded))} ") and "actual" in hud
+
+    stop = page.wait_for(f"{STATS}.commanded && {STATS}.commanded[0] === 0 && {STATS}", 10)
+    assert stop["commanded"] == [0, 0] and stop["lastControl"]["velocity"] == [0, 0]
+    assert stop["controls"] == 2
+    sid = stop["session"]
+    deadline = time.monotonic() + 10  # the server applies it before its next step
+    while server_control(live, page, sid) != {"velocity": [0, 0], "facing": None, "frame": ANY}:
+        assert time.monotonic() < deadline, server_control(live, page, sid)
+        time.sleep(0.1)
+
+    key(page, "keyDown", "KeyR")
+    key(page, "keyUp", "KeyR")
+    released = page.wait_for(f"{STATS}.controls === 3 && {STATS}", timeout=10)
+    assert released["commanded"] is None and released["lastControl"]["velocity"] is None
+    deadline = time.monotonic() + 10
+    while server_control(live, page, sid) is not None:
+        assert time.monotonic() < deadline, server_control(live, page, sid)
+        time.sleep(0.1)
+    assert page.console_errors() == [] and page.evaluate(f"{STATS}.errors") == []
+
+
+FAKE_PAD = """(() => {
+    window.fakePad = {connected: true, mapping: "standard", axes: [0, 0, 0, 0],
+                      buttons: Array.from({length: 17}, () => ({pressed: false, value: 0}))};
+    Object.defineProperty(navigator, "getGamepads", {value: () => [window.fakePad],
+                                                     configurable: true});
+})()"""
+
+
+def test_viewer_steers_with_a_gamepad_and_not_from_an_input_field(page: Page) -> None:
+    """The left stick pushed away at full tilt with A held: run speed away from the camera;
+    centred (inside the dead zone): a stop; B: released. A key typed into a field steers not,
+    and a control message the server refuses is reported while the stream goes on."""
+    page.evaluate(FAKE_PAD)
+    run = page.evaluate(f"{STATS}.speeds.run")
+    forward = page.evaluate("window.tediViewer.stage.groundForward()")
+    page.evaluate("window.fakePad.axes = [0, -1, 0, 0]; window.fakePad.buttons[0].pressed = true")
+    commanded = page.wait_for(f"{STATS}.commanded", timeout=10)
+    assert abs(math.hypot(*commanded) - run) < 1
+    assert sum(a * b for a, b in zip(unit(commanded), forward, strict=True)) > 0.999
+    page.evaluate("window.fakePad.axes = [0.1, 0.05, 0, 0]")  # inside the dead zone
+    page.wait_for(f"{STATS}.commanded && {STATS}.commanded[0] === 0", timeout=10)
+    assert page.evaluate(f"{STATS}.commanded") == [0, 0]
+    page.evaluate("window.fakePad.buttons[1].pressed = true")  # B: release
+    page.wait_for(f"{STATS}.lastControl && {STATS}.lastControl.velocity === null", timeout=10)
+    page.evaluate("window.fakePad.buttons[1].pressed = false")
+    sent = page.evaluate(f"{STATS}.controls")
+
+    page.evaluate("document.getElementById('seed').focus()")
+    key(page, "keyDown", "KeyW")
+    time.sleep(0.5)
+    key(page, "keyUp", "KeyW")
+    assert page.evaluate(f"{STATS}.controls") == sent, "a key typed into a field steered"
+    page.evaluate("document.activeElement.blur()")
+
+    seq = page.evaluate(f"{STATS}.seq")
+    page.evaluate(
+        "window.tediViewer.stream.send({type: 'control', velocity: [1e9, 0], facing: null})"
+    )
+    errors = page.wait_for(f"{STATS}.errors.length && {STATS}.errors", timeout=10)
+    assert errors[0].startswith("control refused: "), errors
+    page.wait_for(f"{STATS}.seq >= {seq + 30} && {STATS}.state === 'open'", timeout=30)
+    messages = page.evaluate("document.getElementById('messages').innerText")
+    assert "control refused" in messages
+    assert page.console_errors() == []
