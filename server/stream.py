@@ -229,6 +229,7 @@ async def _read_incoming(
                 continue
             session.pending_control = command
             session.touch()
+            state.engine.wake()  # applied at its next tick, due or not
     except (WebSocketDisconnect, RuntimeError):
         return
 

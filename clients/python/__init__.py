@@ -8,6 +8,7 @@ Needs numpy, httpx, websockets and msgpack only (no torch). The protocol is docs
         session = client.create_session(seed=42)
         session.add_guide(Clip.file("wave.bvh"), frame=150)
         session.set_labels(action="run")  # a conditioned model's (client.labels() lists them)
+        session.steer((120.0, 0.0))  # walk along +x at 120 units/s (None: the model's own)
         for frame in session.frames(count=300):  # Frame: seq, t, root, rotations, contacts
             ...
         session.record("walk.bvh", count=300)
@@ -34,10 +35,13 @@ from tedi_client.errors import (
     TooLarge,
     Unauthorized,
 )
-from tedi_client.frames import Frame, Hello
+from tedi_client.frames import ErrorMessage, Frame, Hello
 from tedi_client.inputs import KEEP, Clip, Trajectory
 from tedi_client.records import (
     ClipInfo,
+    ControlInfo,
+    ControlSet,
+    ControlState,
     Guide,
     LabelChange,
     Labels,
@@ -63,6 +67,10 @@ __all__ = [
     "Clip",
     "ClipInfo",
     "Conflict",
+    "ControlInfo",
+    "ControlSet",
+    "ControlState",
+    "ErrorMessage",
     "Forbidden",
     "Frame",
     "FrameIterator",

@@ -7,32 +7,39 @@
     tedi-client labels
     tedi-client status SESSION_ID --token=TOKEN
     tedi-client switch SESSION_ID --token=TOKEN --action walk --frame 300
+    tedi-client drive clients/python/examples/drive.json --out drive.bvh
 
 Tokens may begin with "-": pass them as --token=TOKEN, which is how this tool prints them.
 
 Exit status: 0 done; 2 an error of the server, the connection or the input files (and a
-malformed command line, as argparse does); 130 interrupted (record writes what it has).
+malformed command line, as argparse does); 130 interrupted (record and drive write what they
+have).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
+import math
 import os
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
 from tedi_client.bvh import write_bvh
 from tedi_client.client import DEFAULT_URL
 from tedi_client.errors import Conflict, TediError
-from tedi_client.frames import Frame
+from tedi_client.frames import ErrorMessage, Frame
 from tedi_client.inputs import KEEP, Clip, Trajectory
-from tedi_client.sync import Client, Session
+from tedi_client.records import ControlInfo
+from tedi_client.sync import Client, FrameIterator, Session
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -45,8 +52,10 @@ class InputError(Exception):
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command == "watch" and (args.session is None) != (args.token is None):
-        parser.error("watch: give both --session and --token, or neither for a new session")
+    if args.command in ("watch", "drive") and (args.session is None) != (args.token is None):
+        parser.error(
+            f"{args.command}: give both --session and --token, or neither for a new session"
+        )
     try:
         with Client(args.url, api_key=args.api_key, timeout_s=args.timeout) as client:
             return int(args.run(client, args))
@@ -99,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     labels.add_argument("--json", action="store_true", help="print JSON")
     labels.set_defaults(run=_labels)
     _switch_parser(commands)
+    _drive_parser(commands)
     return parser
 
 
@@ -198,10 +208,12 @@ def _switch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]
         "switch",
         help="change a running session's action, style or guidance",
         description="Switch the labels of a session of a conditioned model. By default the "
-        "change reaches the frame the buffer takes in next, and the stream plans it over the "
-        "K frames before; --frame N makes it fully in force from session frame N (a frame "
-        "already generated is refused with the earliest one allowed). A label not given is "
-        "kept; an empty one (--style '') clears it. Prints from which frame the change holds.",
+        "switch is quick: the buffer is relabelled at once and the root paced at the new "
+        "action's real speed; --planned makes the change reach the frame the buffer takes in "
+        "next instead, planned over the K frames before. --frame N makes it fully in force "
+        "from session frame N (a frame already generated is moved to the earliest one that "
+        "can change). A label not given is kept; an empty one (--style '') clears it. Prints "
+        "from which frame the change holds.",
     )
     p.add_argument("session", metavar="ID", help="session id")
     p.add_argument(
@@ -211,8 +223,48 @@ def _switch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--style", metavar="NAME", help="the new style ('': no label)")
     p.add_argument("--guidance", type=float, metavar="W", help="the new guidance scale, at once")
     p.add_argument("--frame", type=int, metavar="N", help="session frame of the change")
+    p.add_argument(
+        "--planned", action="store_true", help="plan the change over the buffer (slow, smooth)"
+    )
     p.add_argument("--json", action="store_true", help="print the answer as JSON")
     p.set_defaults(run=_switch)
+
+
+def _drive_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = commands.add_parser(
+        "drive",
+        help="steer a session live from a script of velocity commands",
+        description="Stream a session (--session and --token, or a new one, deleted at the "
+        "end) in real time and send each command of SCRIPT at its time, on the stream's "
+        "WebSocket (or with PUT /control with --rest), until the last command's t + --tail "
+        "seconds of stream time. SCRIPT is a JSON list, t in seconds from the start and "
+        "increasing: "
+        '[{"t": seconds, "velocity": [vx, vz] | null, "facing": [fx, fz] | null}, ...], '
+        "velocities in the skeleton's units per second (cm/s for the bundled model) in the "
+        "world XZ plane, null velocity and facing handing the motion back to the model; an "
+        "example is clients/python/examples/drive.json. Prints for each command its t, the "
+        "velocity asked and the root's measured ground speed: the mean over the last 0.5 s "
+        "before the next command (or the end).",
+    )
+    p.add_argument("script", metavar="SCRIPT", help="JSON file of timed commands")
+    p.add_argument(
+        "--tail",
+        type=float,
+        default=3.0,
+        metavar="SECONDS",
+        help="seconds to stream after the last command (default: %(default)s)",
+    )
+    p.add_argument(
+        "--rest", action="store_true", help="send with PUT /control instead of the WebSocket"
+    )
+    p.add_argument("--out", metavar="FILE.bvh", help="also record the frames to a BVH file")
+    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
+    p.add_argument(
+        "--token", help="the existing session's token (write --token=T: it may begin with -)"
+    )
+    _new_session_options(p)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(run=_drive)
 
 
 def _at_frame(text: str) -> tuple[str, int]:
@@ -452,15 +504,276 @@ def _switch(client: Client, args: argparse.Namespace) -> int:
         style=KEEP if args.style is None else args.style or None,
         guidance=args.guidance,
         frame=args.frame,
+        transition="planned" if args.planned else "quick",
     )
     if args.json:
         print(json.dumps(dataclasses.asdict(out)))
     else:
+        pace = "" if out.pace is None else f", root paced at {out.pace:.1f} units/s"
         print(
             f"action {out.action or '(none)'}, style {out.style or '(none)'}, guidance "
             f"{out.guidance:g}: in force from frame {out.frame} (planned from {out.planned_from})"
+            f"{pace}"
         )
     return 0
+
+
+# -- drive ----------------------------------------------------------------------------------
+SPEED_WINDOW_S = 0.5  # a command's ground speed is measured over this much before the next
+
+
+@dataclass(frozen=True)
+class DriveCommand:
+    """One entry of a drive script: from `t` seconds of stream time on, this command."""
+
+    t: float
+    velocity: tuple[float, float] | None
+    facing: tuple[float, float] | None
+
+    @property
+    def speed(self) -> float | None:
+        return None if self.velocity is None else math.hypot(*self.velocity)
+
+
+def read_script(path: str) -> list[DriveCommand]:
+    """The commands of a drive script file; InputError saying what is wrong, and where."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as err:
+        raise InputError(f"cannot read {err.filename}: {err.strerror}") from err
+    except ValueError as err:
+        raise InputError(f"{path}: not JSON: {err}") from err
+    shape = '[{"t": seconds, "velocity": [vx, vz] | null, "facing": [fx, fz] | null}, ...]'
+    if not isinstance(data, list) or not data:
+        raise InputError(f"{path}: a drive script is a non-empty list {shape}")
+    out: list[DriveCommand] = []
+    for n, entry in enumerate(data, 1):
+        try:
+            command = _script_entry(entry)
+        except ValueError as err:
+            raise InputError(f"{path}: command {n}: {err}") from err
+        if out and command.t <= out[-1].t:
+            raise InputError(
+                f"{path}: command {n}: t {command.t:g} does not come after {out[-1].t:g} "
+                "(sort the script by t, one command per time)"
+            )
+        out.append(command)
+    return out
+
+
+def _script_entry(entry: Any) -> DriveCommand:
+    if not isinstance(entry, dict):
+        raise ValueError(
+            f'expected {{"t": seconds, "velocity": ..., "facing": ...}}, got {entry!r}'
+        )
+    unknown = set(entry) - {"t", "velocity", "facing"}
+    if unknown:
+        raise ValueError(f"unknown fields {sorted(unknown)} (a command has t, velocity, facing)")
+    if "t" not in entry:
+        raise ValueError("no t (its time in seconds from the start)")
+    t = entry["t"]
+    if not _number(t) or not math.isfinite(t) or t < 0:
+        raise ValueError(f"t must be a number of seconds >= 0, got {t!r}")
+    velocity = _script_pair("velocity", entry.get("velocity"))
+    facing = _script_pair("facing", entry.get("facing"))
+    if facing is not None and facing == (0.0, 0.0):
+        raise ValueError("facing must be a direction, not [0, 0]")
+    return DriveCommand(float(t), velocity, facing)
+
+
+def _script_pair(name: str, value: Any) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != 2 or not all(_number(v) for v in value):
+        raise ValueError(f"{name} must be [x, z], two numbers, or null, got {value!r}")
+    x, z = float(value[0]), float(value[1])
+    if not (math.isfinite(x) and math.isfinite(z)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return x, z
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_speeds(path: str, script: list[DriveCommand], info: ControlInfo, units: str) -> None:
+    """InputError for a command faster than the server takes (before any is sent)."""
+    for n, command in enumerate(script, 1):
+        if command.speed is not None and command.speed > info.max_speed:
+            raise InputError(
+                f"{path}: command {n}: velocity {list(command.velocity or ())} is "
+                f"{command.speed:.4g} {units}/s, over the server's limit {info.max_speed:.4g}"
+            )
+
+
+@dataclass
+class Sent:
+    """A command of the script as it went, and the ground speed measured after it."""
+
+    command: DriveCommand
+    index: int  # of the last frame received when it was sent (-1: before the first)
+    sent_at: int | None  # that frame's seq
+    frame: int | None = None  # --rest: the first frame that answers it
+    action: str | None = None  # --rest: the action in force from `frame`
+    ramp_frames: int | None = None  # --rest
+    error: str | None = None  # the server refused it (on the WebSocket)
+    speed: float | None = None  # measured (units/s); None: under two frames to measure
+    done: bool = False  # measured
+    error_before: ErrorMessage | None = None  # the stream's last error when it went
+
+    def summary(self) -> dict[str, object]:
+        c = self.command
+        return {
+            "t": c.t,
+            "velocity": None if c.velocity is None else list(c.velocity),
+            "facing": None if c.facing is None else list(c.facing),
+            "asked_speed": c.speed,
+            "speed": None if self.speed is None else round(self.speed, 2),
+            "sent_at": self.sent_at,
+            "frame": self.frame,
+            "action": self.action,
+            "ramp_frames": self.ramp_frames,
+            "error": self.error,
+        }
+
+
+def ground_speed(frames: Sequence[Frame], fps: float) -> float | None:
+    """The root's mean ground speed over `frames` (units/s): its path in the XZ plane over
+    their time; None for fewer than two frames."""
+    if len(frames) < 2:
+        return None
+    xz = [(float(f.root[0]), float(f.root[2])) for f in frames]
+    path = sum(math.dist(a, b) for a, b in itertools.pairwise(xz))
+    return path * fps / (len(frames) - 1)
+
+
+def _drive(client: Client, args: argparse.Namespace) -> int:
+    script = read_script(args.script)
+    if not (math.isfinite(args.tail) and args.tail >= 0):
+        raise InputError(f"--tail must be a number of seconds >= 0, got {args.tail}")
+    info = client.control_info()
+    units = info.units or "units"
+    _check_speeds(args.script, script, info, units)
+    skeleton = client.skeleton()
+    fps = skeleton.fps
+    count = max(1, round((script[-1].t + args.tail) * fps) + 1)
+    created = args.session is None
+    if created:
+        session = client.create_session(
+            seed=args.seed,
+            frames_per_step=args.frames_per_step,
+            action=args.action,
+            style=args.style,
+            guidance=args.guidance,
+        )
+        print(f"driving --session {session.id} --token={session.token}", file=sys.stderr)
+    else:
+        session = client.session(args.session, args.token)
+    frames: list[Frame] = []
+    sent: list[Sent] = []
+    try:
+        interrupted = _drive_frames(session, script, count, fps, args, frames, sent, units)
+        if args.out is not None and frames:
+            write_bvh(args.out, skeleton, frames)
+    finally:
+        if created:
+            _delete_quietly(session)
+    summary = {
+        "session": session.id,
+        "via": "rest" if args.rest else "websocket",
+        "units": units,
+        "frames": len(frames),
+        "seconds": len(frames) / fps,
+        "first_seq": frames[0].seq if frames else None,
+        "out": args.out if args.out is not None and frames else None,
+        "commands": [s.summary() for s in sent],
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        wrote = f"; wrote {args.out}" if summary["out"] is not None else ""
+        print(
+            f"drove session {session.id}: {len(frames)} frames ({len(frames) / fps:.1f} s){wrote}"
+        )
+    return EXIT_INTERRUPTED if interrupted else 0
+
+
+def _drive_frames(
+    session: Session,
+    script: list[DriveCommand],
+    count: int,
+    fps: float,
+    args: argparse.Namespace,
+    frames: list[Frame],
+    sent: list[Sent],
+    units: str,
+) -> bool:
+    """Stream `count` frames into `frames`, sending each command once its t of stream time
+    has come and measuring the one before; True if interrupted by Ctrl-C."""
+    with session.frames(pace="realtime", count=count) as stream:
+        try:
+            for frame in stream:
+                frames.append(frame)
+                elapsed = (len(frames) - 1) / fps
+                while len(sent) < len(script) and script[len(sent)].t <= elapsed + 1e-9:
+                    _measured(sent, frames, fps, units, stream, args.json)
+                    sent.append(_send(session, stream, script[len(sent)], frames, args.rest))
+        except KeyboardInterrupt:
+            return True
+        finally:
+            _measured(sent, frames, fps, units, stream, args.json)
+    return False
+
+
+def _send(
+    session: Session, stream: FrameIterator, command: DriveCommand, frames: list[Frame], rest: bool
+) -> Sent:
+    out = Sent(command, len(frames) - 1, frames[-1].seq if frames else None)
+    if rest:
+        answer = session.steer(command.velocity, command.facing)
+        out.frame, out.action, out.ramp_frames = answer.frame, answer.action, answer.ramp_frames
+    else:
+        out.error_before = stream.last_error
+        stream.steer(command.velocity, command.facing)
+    return out
+
+
+def _measured(
+    sent: list[Sent],
+    frames: list[Frame],
+    fps: float,
+    units: str,
+    stream: FrameIterator,
+    quiet: bool,
+) -> None:
+    """Measure the latest command sent, up to the last frame received, and print its line
+    (unless `quiet`); an error message received since it went is its error."""
+    if not sent or sent[-1].done:
+        return
+    last = sent[-1]
+    last.done = True
+    start = max(last.index, len(frames) - 1 - round(SPEED_WINDOW_S * fps), 0)
+    last.speed = ground_speed(frames[start:], fps)
+    error = stream.last_error
+    if error is not last.error_before and error is not None and error.about == "control":
+        last.error = error.message
+    if not quiet:
+        print(_drive_line(last, units), flush=True)
+
+
+def _drive_line(sent: Sent, units: str) -> str:
+    c = sent.command
+    asked = "the model's" if c.velocity is None else f"{c.speed:.1f} {units}/s"
+    velocity = "null" if c.velocity is None else f"[{c.velocity[0]:g}, {c.velocity[1]:g}]"
+    facing = "free" if c.facing is None else f"[{c.facing[0]:g}, {c.facing[1]:g}]"
+    speed = "-" if sent.speed is None else f"{sent.speed:.1f} {units}/s"
+    line = f"t {c.t:7.2f} s  velocity {velocity} ({asked})  facing {facing}  ground speed {speed}"
+    if sent.frame is not None:
+        line += f"  from frame {sent.frame}"
+        line += f" ({sent.action})" if sent.action is not None else ""
+    if sent.error is not None:
+        line += f"  refused: {sent.error}"
+    return line
 
 
 def _status(client: Client, args: argparse.Namespace) -> int:

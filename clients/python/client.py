@@ -4,6 +4,7 @@
         session = await client.create_session(seed=42, primer=Clip.file("walk.bvh"))
         guide = await session.add_guide(Clip.named("wave"), frame=150)  # guide.frames: 150..
         switch = await session.set_labels(action="run")  # switch.frame: run from there on
+        command = await session.steer((250.0, 0.0))  # command.frame: 250 units/s along +x
         async for frame in session.frames(pace="fast", count=300):
             print(frame.seq, frame.root)
         await session.delete()
@@ -27,9 +28,20 @@ import httpx
 from tedi_client.bvh import write_bvh
 from tedi_client.errors import ServerUnreachable, api_error
 from tedi_client.frames import Frame, WireFormat
-from tedi_client.inputs import KEEP, Clip, LabelArg, Trajectory
+from tedi_client.inputs import (
+    KEEP,
+    TRANSITIONS,
+    Clip,
+    GroundVector,
+    LabelArg,
+    Trajectory,
+    Transition,
+    control_body,
+)
 from tedi_client.records import (
     ClipInfo,
+    ControlInfo,
+    ControlSet,
     Guide,
     LabelSet,
     ModelLabels,
@@ -117,6 +129,10 @@ class AsyncClient:
     async def labels(self) -> ModelLabels:
         """GET /labels: the action and style names the model knows, and its default guidance."""
         return ModelLabels.from_json(await self.request("GET", "/labels"))
+
+    async def control_info(self) -> ControlInfo:
+        """GET /control: the fastest command the model takes, and its gaits' real speeds."""
+        return ControlInfo.from_json(await self.request("GET", "/control"))
 
     # -- sessions -------------------------------------------------------------------------------
     async def create_session(
@@ -232,14 +248,17 @@ class AsyncSession:
         style: LabelArg = KEEP,
         guidance: float | None = None,
         frame: int | None = None,
+        transition: Transition = "quick",
     ) -> LabelSet:
         """Switch the action and/or style (KEEP: as in force at that frame; None: no label)
-        from session frame `frame` on (None: the next frame the buffer takes in, which plans
-        the change over K frames), and/or set the guidance scale (at once).
+        from session frame `frame` on, and/or set the guidance scale (at once). `transition`
+        "quick": the buffer is relabelled from `frame` (None: at once) and the root paced at
+        the new action's real speed; "planned": the change enters the buffer at `frame`
+        (None: the next frame it takes in) and is planned over K frames. A frame already
+        generated is moved to the earliest one that can change.
 
         LabelSet.frame: the first frame fully under the new labels. Conflict (409): the model
-        takes no labels, or `frame` has been generated (`earliest_frame`); Invalid (422): an
-        unknown name, a guidance outside [0, 10].
+        takes no labels; Invalid (422): an unknown name, a guidance outside [0, 10].
         """
         body: dict[str, Any] = {}
         if action is not KEEP:
@@ -252,7 +271,25 @@ class AsyncSession:
             body["guidance"] = guidance
         if frame is not None:
             body["frame"] = int(frame)
+        if transition not in TRANSITIONS:
+            raise ValueError(f"transition must be one of {TRANSITIONS}, got {transition!r}")
+        if action is not KEEP or style is not KEEP:
+            body["transition"] = transition
         return LabelSet.from_json(await self._call("PUT", "/labels", body))
+
+    async def steer(
+        self, velocity: GroundVector | None, facing: GroundVector | None = None
+    ) -> ControlSet:
+        """Command the root's ground velocity [x, z] (units/s, the world XZ plane) and the
+        direction [x, z] the body faces (None: where it goes); both None hands the motion back
+        to the model. For 30 commands a second, FrameStream.steer sends them on the stream.
+
+        ControlSet.frame: the first frame that answers. Invalid (422): a speed over the limit
+        (the message says it; AsyncClient.control_info too); ValueError: not two finite numbers.
+        """
+        return ControlSet.from_json(
+            await self._call("PUT", "/control", control_body(velocity, facing))
+        )
 
     def frames(
         self,

@@ -1,4 +1,5 @@
-"""Stream messages decoded to numpy: the hello and the frames (docs/protocol.md, section 4).
+"""Stream messages decoded to numpy: the hello, the frames and the errors (docs/protocol.md,
+section 4).
 
 A frame is one instant of a session's motion. J joints, in GET /skeleton order:
 
@@ -77,6 +78,21 @@ class Hello:
             positions=bool(msg["positions"]),
             protocol=int(msg["protocol"]),
         )
+
+
+@dataclass(frozen=True)
+class ErrorMessage:
+    """An error message on the stream: the server refused a message of this client (`about`:
+    its type, e.g. "control") and the stream goes on."""
+
+    about: str | None
+    message: str
+    received: float  # time.monotonic() when the message was decoded
+
+    @classmethod
+    def from_message(cls, msg: dict[str, Any], received: float) -> ErrorMessage:
+        about = msg.get("for")
+        return cls(None if about is None else str(about), str(msg.get("message", "")), received)
 
 
 def decode_message(data: bytes | str) -> dict[str, Any]:

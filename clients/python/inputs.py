@@ -1,4 +1,5 @@
-"""What a client sends to steer a session: clips (primers, guides), trajectories, labels.
+"""What a client sends to steer a session: clips (primers, guides), trajectories, labels and
+live commands (a ground velocity and facing).
 
 A `Clip` is motion given one of the ways the server takes it (docs/protocol.md, "motion
 input"): a clip's name from GET /clips, BVH text of the model's skeleton (read here from a file
@@ -26,6 +27,33 @@ class _Keep(enum.Enum):
 
 KEEP = _Keep.KEEP  # set_labels: leave this label as it is in force (None clears it)
 LabelArg = str | None | Literal[_Keep.KEEP]
+GroundVector = Sequence[float] | np.ndarray  # world [x, z]: a tuple, a list, a numpy array
+Transition = Literal["quick", "planned"]  # how set_labels makes a change (docs/protocol.md)
+TRANSITIONS: tuple[Transition, ...] = ("quick", "planned")
+
+
+def ground_vector(name: str, value: GroundVector | None) -> list[float] | None:
+    """`value` as the [x, z] floats a command sends (None stays None, for null); ValueError
+    for anything but two finite numbers."""
+    if value is None:
+        return None
+    try:
+        xz = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be [x, z], two numbers, got {value!r}") from None
+    if xz.shape != (2,):
+        raise ValueError(f"{name} must be [x, z], two numbers, got shape {xz.shape}")
+    if not np.isfinite(xz).all():
+        raise ValueError(f"{name} must be finite, got {xz.tolist()}")
+    return [float(xz[0]), float(xz[1])]
+
+
+def control_body(velocity: GroundVector | None, facing: GroundVector | None) -> dict[str, Any]:
+    """A live command's fields, {"velocity": [x, z] | None, "facing": [x, z] | None}."""
+    return {
+        "velocity": ground_vector("velocity", velocity),
+        "facing": ground_vector("facing", facing),
+    }
 
 
 @dataclass(frozen=True)

@@ -175,15 +175,77 @@ class LabelSet:
     action: str | None
     style: str | None
     guidance: float
+    transition: str = "planned"  # "quick" or "planned", as the server made it
+    pace: float | None = None  # a quick switch's root ground speed (units/s); None: the model's
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> LabelSet:
+        pace = data.get("pace")
         return cls(
             int(data["frame"]),
             int(data["planned_from"]),
             data.get("action"),
             data.get("style"),
             float(data["guidance"]),
+            str(data.get("transition", "planned")),
+            None if pace is None else float(pace),
+        )
+
+
+@dataclass(frozen=True)
+class ControlSet:
+    """PUT /sessions/{id}/control: the command answers from seq `frame` on, reached over
+    `ramp_frames` frames; `action` is the action label in force from `frame` (the gait the
+    speed picked, or the client's own; None: no label, or a model that takes none)."""
+
+    frame: int
+    velocity: tuple[float, float] | None  # as asked: the root's ground velocity (units/s)
+    facing: tuple[float, float] | None  # as asked: the direction the body faces
+    action: str | None
+    ramp_frames: int
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ControlSet:
+        return cls(
+            int(data["frame"]),
+            _pair(data.get("velocity")),
+            _pair(data.get("facing")),
+            data.get("action"),
+            int(data.get("ramp_frames", 0)),
+        )
+
+
+@dataclass(frozen=True)
+class ControlState:
+    """The `control` of GET /sessions/{id}: the live command in force from seq `frame` on."""
+
+    velocity: tuple[float, float] | None
+    facing: tuple[float, float] | None
+    frame: int
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ControlState:
+        return cls(_pair(data.get("velocity")), _pair(data.get("facing")), int(data["frame"]))
+
+
+@dataclass(frozen=True)
+class ControlInfo:
+    """GET /control: what a live command takes on the server's model."""
+
+    max_speed: float  # the fastest velocity accepted (units/s)
+    gaits: dict[str, float]  # each gait's real median ground speed (units/s); {}: no table
+    fps: float
+    units: str | None = None  # the skeleton's length unit ("cm" for the bundled model)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ControlInfo:
+        gaits = data.get("gaits") or {}
+        units = data.get("units")
+        return cls(
+            float(data["max_speed"]),
+            {str(k): float(v) for k, v in gaits.items()},
+            float(data["fps"]),
+            None if units is None else str(units),
         )
 
 
@@ -207,10 +269,12 @@ class SessionStatus:
     labels: Labels | None = None  # in force at next_seq; None: the model takes no labels
     planned: tuple[LabelChange, ...] = ()  # later frames where the labels change
     guidance: float | None = None  # the session's guidance scale (None: no labels)
+    control: ControlState | None = None  # the live command (None: the motion is the model's)
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionStatus:
         traj, labels, guidance = data.get("trajectory"), data.get("labels"), data.get("guidance")
+        control = data.get("control")
         return cls(
             id=str(data["id"]),
             seed=int(data["seed"]),
@@ -228,6 +292,7 @@ class SessionStatus:
             labels=None if labels is None else Labels.from_json(labels),
             planned=tuple(LabelChange.from_json(p) for p in data.get("planned", [])),
             guidance=None if guidance is None else float(guidance),
+            control=None if control is None else ControlState.from_json(control),
         )
 
 
@@ -244,3 +309,8 @@ class PrimerSet:
         return cls(
             int(data["starts_at"]), int(data["primer_frames"]), int(data["guides_cancelled"])
         )
+
+
+def _pair(value: Any) -> tuple[float, float] | None:
+    """An [x, z] of the server as a tuple of floats (None stays None)."""
+    return None if value is None else (float(value[0]), float(value[1]))

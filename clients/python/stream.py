@@ -15,11 +15,18 @@ reconnects with `resume=<last seq seen>` and the server goes on from the next fr
 
 Failures in a row (no frame received in between) are bounded: past `max_retries` the stream
 raises StreamLost. The wait before retry n is `retry_delay_s * 2 ** (n - 1)`, at most 5 s.
+
+Live steering rides on the same connection: `steer` sends a "control" text message (newest
+wins, at most 30 a second; one given while disconnected goes out right after the next hello).
+An error message the server sends back (a command it refused) does not stop the frames: it is
+kept in `last_error` and logged as a warning.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
+import logging
 import time
 from collections.abc import AsyncGenerator
 from dataclasses import dataclass
@@ -31,7 +38,10 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 
 from tedi_client.errors import StreamClosed, StreamError, StreamLost
-from tedi_client.frames import Frame, Hello, WireFormat, decode_message
+from tedi_client.frames import ErrorMessage, Frame, Hello, WireFormat, decode_message
+from tedi_client.inputs import GroundVector, control_body
+
+log = logging.getLogger(__name__)
 
 Pace = Literal["realtime", "fast"]
 
@@ -39,6 +49,7 @@ RETRY_CODES = frozenset({1006, 1011, 1012, 1013, 1014, 4008})
 END_CODES = frozenset({1000, 1001})
 MAX_DELAY_S = 5.0
 MAX_MESSAGE_BYTES = 4 * 1024 * 1024  # a frame is under 1 kB on the bundled model
+CONTROL_INTERVAL_S = 1 / 30  # between two control messages: 30 a second, as the server takes
 
 
 @dataclass(frozen=True)
@@ -85,7 +96,12 @@ class FrameStream:
         self._expect: int | None = start  # the seq needed next from the server
         self.hello: Hello | None = None  # the latest connection's hello
         self.reconnects = 0  # reconnection attempts so far
+        self.last_error: ErrorMessage | None = None  # the latest error message received
         self._token = token
+        self._ws: ClientConnection | None = None  # the connection, from its hello on
+        self._control: str | None = None  # a control message not sent yet
+        self._control_sent = -CONTROL_INTERVAL_S  # time.monotonic() of the last one sent
+        self._flusher: asyncio.Task[None] | None = None  # sends a held-back control message
         self._left = count
         self._frames = self._run()
         self._step: asyncio.Future[Frame] | None = None
@@ -115,8 +131,48 @@ class FrameStream:
         self.next_seq = frame.seq + 1
         return frame
 
+    async def steer(
+        self, velocity: GroundVector | None, facing: GroundVector | None = None
+    ) -> None:
+        """Send a live command over the stream: the root's ground velocity [x, z] in units per
+        second and the direction [x, z] the body faces (None: where it goes); both None hands
+        the motion back to the model. The server gives no answer; one it refuses comes back as
+        `last_error`. Newest wins: a command waits while the previous one is under 1/30 s old,
+        or while the stream is disconnected (it goes out after the next hello), and a newer
+        one replaces it; one already sent is not sent again, so a command on its way when the
+        connection dropped may be lost (a stick sends the next one anyway). ValueError for
+        anything but two finite numbers each.
+        """
+        self._control = json.dumps({"type": "control", **control_body(velocity, facing)})
+        await self._send_control()
+
+    async def _send_control(self) -> None:
+        """Send the waiting control message if connected and the rate allows; else leave it
+        to a timer (too soon) or to the next connection."""
+        ws = self._ws
+        if self._control is None or ws is None:
+            return
+        wait = self._control_sent + CONTROL_INTERVAL_S - time.monotonic()
+        if wait > 0:
+            if self._flusher is None or self._flusher.done():
+                self._flusher = asyncio.ensure_future(self._send_control_after(wait))
+            return
+        message, self._control = self._control, None
+        self._control_sent = time.monotonic()
+        try:
+            await ws.send(message)
+        except ConnectionClosed:  # it goes on the next connection, unless a newer one does
+            if self._control is None:
+                self._control = message
+
+    async def _send_control_after(self, delay_s: float) -> None:
+        await asyncio.sleep(delay_s)
+        await self._send_control()
+
     async def aclose(self) -> None:
         """Close the connection; the iteration ends."""
+        if self._flusher is not None:
+            self._flusher.cancel()
         step, self._step = self._step, None
         if step is not None:
             if not step.done():
@@ -147,6 +203,8 @@ class FrameStream:
                 ws = await self._connect()
                 try:
                     await self._read_hello(ws)
+                    self._ws = ws
+                    await self._send_control()
                     while self._wanted():
                         frame = self._accept(await ws.recv())
                         if frame is not None:
@@ -154,6 +212,7 @@ class FrameStream:
                             self._left = None if self._left is None else self._left - 1
                             yield frame
                 finally:
+                    self._ws = None
                     await _close(ws)
                 return
             except ConnectionClosed as err:
@@ -210,6 +269,14 @@ class FrameStream:
         """The frame in `data` if it is the next one; None for a repeat or another message."""
         received = time.monotonic()
         msg = _decode(data)
+        if msg["type"] == "error":
+            self.last_error = ErrorMessage.from_message(msg, received)
+            log.warning(
+                "the server refused a %s message: %s",
+                self.last_error.about or "client",
+                self.last_error.message,
+            )
+            return None
         if msg["type"] != "frame":
             return None  # a later protocol may add message types
         seq = msg.get("seq")

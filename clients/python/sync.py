@@ -19,10 +19,12 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 from tedi_client.client import DEFAULT_URL, AsyncClient, AsyncSession
-from tedi_client.frames import Frame, Hello, WireFormat
-from tedi_client.inputs import KEEP, Clip, LabelArg, Trajectory
+from tedi_client.frames import ErrorMessage, Frame, Hello, WireFormat
+from tedi_client.inputs import KEEP, Clip, GroundVector, LabelArg, Trajectory, Transition
 from tedi_client.records import (
     ClipInfo,
+    ControlInfo,
+    ControlSet,
     Guide,
     LabelSet,
     ModelLabels,
@@ -118,6 +120,9 @@ class Client:
     def labels(self) -> ModelLabels:
         return self._loop.run(self.aio.labels())
 
+    def control_info(self) -> ControlInfo:
+        return self._loop.run(self.aio.control_info())
+
     def create_session(
         self,
         *,
@@ -200,9 +205,17 @@ class Session:
         style: LabelArg = KEEP,
         guidance: float | None = None,
         frame: int | None = None,
+        transition: Transition = "quick",
     ) -> LabelSet:
-        coro = self.aio.set_labels(action=action, style=style, guidance=guidance, frame=frame)
+        coro = self.aio.set_labels(
+            action=action, style=style, guidance=guidance, frame=frame, transition=transition
+        )
         return self._loop.run(coro)
+
+    def steer(
+        self, velocity: GroundVector | None, facing: GroundVector | None = None
+    ) -> ControlSet:
+        return self._loop.run(self.aio.steer(velocity, facing))
 
     def frames(
         self,
@@ -256,6 +269,15 @@ class FrameIterator:
     @property
     def reconnects(self) -> int:
         return self.stream.reconnects
+
+    @property
+    def last_error(self) -> ErrorMessage | None:
+        """The latest error message of the server on this stream (a refused command)."""
+        return self.stream.last_error
+
+    def steer(self, velocity: GroundVector | None, facing: GroundVector | None = None) -> None:
+        """Send a live command on the stream (FrameStream.steer): no answer, newest wins."""
+        self._loop.run(self.stream.steer(velocity, facing))
 
     def __iter__(self) -> Iterator[Frame]:
         return self

@@ -52,9 +52,12 @@ def test_labels_sessions_and_switches_as_records(client: Client) -> None:
     nxt = idle(session)
     status = session.status()
     assert (status.labels, status.planned, status.guidance) == (Labels("walk", "happy"), (), 2.0)
-    out = session.set_labels(action="run")
+    quick = session.set_labels(action="wave")  # quick by default: from the next frames
+    assert (quick.frame, quick.planned_from, quick.transition) == (nxt + 1, nxt + 1, "quick")
+    session.set_labels(action="walk", frame=nxt + 1)
+    out = session.set_labels(action="run", transition="planned")
     assert (out.action, out.style, out.guidance) == ("run", "happy", 2.0)
-    assert out.frame == nxt + K and out.planned_from == out.frame - K + 1
+    assert out.frame == nxt + K and out.planned_from == out.frame - K + 1 and out.pace is None
     later = session.set_labels(style=None, frame=out.frame + 20, guidance=3.0)
     assert (later.action, later.style, later.guidance) == ("run", None, 3.0)
     assert session.status().planned == (
@@ -74,9 +77,10 @@ def test_label_errors_raise_their_exceptions(client: Client, live: LiveServer) -
         session.set_labels(action="fly")
     with pytest.raises(Invalid, match="this model knows: happy, tired"):
         client.create_session(style="grumpy")
-    with pytest.raises(Conflict) as late:
-        session.set_labels(action="run", frame=0)
-    assert late.value.earliest_frame == nxt
+    late = session.set_labels(action="run", frame=0, transition="planned")
+    assert late.frame == nxt  # a frame already generated is moved to the earliest
+    with pytest.raises(ValueError, match="transition"):
+        session.set_labels(action="run", transition="sudden")  # type: ignore[arg-type]
     with pytest.raises(Invalid):
         session.set_labels(guidance=11.0)
     with pytest.raises(ValueError, match="finite"):
@@ -120,7 +124,7 @@ def test_cli_lists_labels_records_with_them_and_switches(
     status = cond.http.get(f"/sessions/{sid}", params={"token": token}).json()
     assert status["labels"] == {"action": "run", "style": "tired"} and status["guidance"] == 2.0
     switch = ["--url", cond.url, "switch", sid, f"--token={token}"]
-    assert main([*switch, "--style", "", "--frame", "100"]) == 0
+    assert main([*switch, "--style", "", "--frame", "100", "--planned"]) == 0
     assert capsys.readouterr().out == (
         "action run, style (none), guidance 2: in force from frame 100 (planned from 85)\n"
     )
@@ -128,8 +132,6 @@ def test_cli_lists_labels_records_with_them_and_switches(
     assert json.loads(capsys.readouterr().out)["guidance"] == 0.5
     assert main([*switch, "--action", "fly"]) == 2
     assert "this model knows: run, walk, wave" in capsys.readouterr().err
-    assert main([*switch, "--action", "walk", "--frame", "0"]) == 2
-    assert "(earliest frame: " in capsys.readouterr().err
     assert main(switch) == 2
     assert "give --action, --style or --guidance" in capsys.readouterr().err
 
