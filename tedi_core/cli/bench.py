@@ -205,12 +205,21 @@ def _add_response(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--json", action="store_true", help="print the whole report as JSON")
     p.add_argument("--out", help="also write the JSON report to this file")
+    p.add_argument(
+        "--figures",
+        metavar="DIR",
+        help="draw the first seed's commanded cases there: response-paths.png (root paths from "
+        "above), response-turn.png and response-stop.png (filmstrips of the 2 s after)",
+    )
     p.set_defaults(run=_run_response)
 
 
 def _run_response(args: argparse.Namespace) -> int:
     from tedi_core.data.dataset import load_corpus
-    from tedi_core.evaluation.response import response_bench
+    from tedi_core.data.motion import Motion
+    from tedi_core.evaluation.plots import path_plot
+    from tedi_core.evaluation.render import filmstrip
+    from tedi_core.evaluation.response import JERK_SPAN, LEAD, Case, response_bench
 
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
@@ -222,6 +231,12 @@ def _run_response(args: argparse.Namespace) -> int:
         ) from None
     model = load_model(args.checkpoint)
     corpus = None if args.data is None else load_corpus(args.data, fps=model.config.fps)
+    shown: dict[str, Motion] = {}
+
+    def keep(case: Case, mode: str, seed: int, motion: Motion) -> None:
+        if args.figures and mode == "command" and seed == seeds[0]:
+            shown[case.name] = motion
+
     print(f"stepping {len(seeds)} seed(s) of every case as one batch...", file=sys.stderr)
     report = response_bench(
         model,
@@ -230,7 +245,18 @@ def _run_response(args: argparse.Namespace) -> int:
         on_case=lambda r: print(
             f"measured {r['case']} by {r['mode']}, seed {r['seed']}", file=sys.stderr, flush=True
         ),
+        on_motion=keep,
     )
+    if args.figures:
+        folder = Path(args.figures)
+        folder.mkdir(parents=True, exist_ok=True)
+        names = [n for n in ("turn-90", "reversal", "walk-stand", "stand-walk") if n in shown]
+        path_plot([(n, shown[n]) for n in names], LEAD, folder / "response-paths.png")
+        for name, file in (("turn-90", "response-turn.png"), ("walk-stand", "response-stop.png")):
+            if name in shown:
+                span = shown[name].slice(LEAD - 15, LEAD + JERK_SPAN)
+                title = f"{name} by command, seed {seeds[0]}: 0.5 s before the request to 2 s after"
+                filmstrip(span, folder / file, panels=10, title=title)
     report["threads"] = torch.get_num_threads()
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2) + "\n")

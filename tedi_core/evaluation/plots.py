@@ -1,4 +1,5 @@
-"""The report's plots: collapse curves of every method, and jerk around the seams."""
+"""The report's plots: collapse curves of every method, jerk around the seams, and root paths
+seen from above (the response benchmark's turns and stops)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from tedi_core.data.motion import Motion
+from tedi_core.data.skeleton import Skeleton
 from tedi_core.evaluation import scores
 from tedi_core.evaluation.metrics import jerk
 
@@ -73,3 +76,43 @@ def seam_plot(runs: Sequence[Run], seams: Sequence[int], ref: scores.Reference, 
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def path_plot(
+    paths: Sequence[tuple[str, Motion]], request: int, path: Path, every: int = 10
+) -> None:
+    """Top-down root paths of `paths` (title, motion), one panel each: the path before frame
+    `request` grey, after it black, with the hips' facing drawn every `every` frames (blue
+    after the request) and the request marked (a red dot)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(paths), figsize=(3.2 * len(paths), 3.4), squeeze=False)
+    for ax, (title, motion) in zip(axes.flat, paths, strict=True):
+        pos = motion.global_positions().double()
+        skel = motion.skeleton
+        left, _, right, _ = skel.foot_joints()
+        hips = [_hip(skel, j) for j in (left, right)]
+        xz = pos[:, skel.root][:, [0, 2]] / skel.size()
+        ax.plot(xz[: request + 1, 0], xz[: request + 1, 1], color="0.6", lw=1)
+        ax.plot(xz[request:, 0], xz[request:, 1], color="k", lw=1)
+        for f in range(0, motion.num_frames, every):
+            line = pos[f, hips[0], [0, 2]] - pos[f, hips[1], [0, 2]]
+            forward = torch.stack([-line[1], line[0]]) / line.norm() * 0.25
+            color = "tab:blue" if f >= request else "0.6"
+            ax.arrow(*xz[f].tolist(), *forward.tolist(), color=color, width=0.005)
+        ax.plot(*xz[request].tolist(), "o", color="tab:red", ms=4)
+        ax.set_aspect("equal")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("x (sizes)", fontsize=8)
+        ax.set_ylabel("z (sizes)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _hip(skeleton: Skeleton, heel: int) -> int:
+    """The joint below the root on the way down to `heel`."""
+    joint = heel
+    while skeleton.parents[joint] not in (skeleton.root, -1):
+        joint = skeleton.parents[joint]
+    return joint

@@ -119,9 +119,12 @@ def response_bench(
     cases: tuple[Case, ...] = CASES,
     modes: tuple[str, ...] = MODES,
     on_case: Callable[[dict[str, Any]], None] | None = None,
+    on_motion: Callable[[Case, str, int, Motion], None] | None = None,
 ) -> dict[str, Any]:
     """The report of every case, mode and seed (the module doc), all streams stepped as one
-    batch; `corpus`: the real data (None: no real references, no verdict)."""
+    batch; `corpus`: the real data (None: no real references, no verdict); `on_case` is given
+    each row, `on_motion` each stream's motion (case, mode, seed, motion: the request at
+    frame LEAD)."""
     gaits = gaits_of(model.metadata)
     if gaits is None or not model.config.vocabulary:
         raise ValueError("the response bench needs a conditioned model with a gait speed table")
@@ -150,6 +153,8 @@ def response_bench(
         rows.append(row)
         if on_case is not None:
             on_case(row)
+        if on_motion is not None:
+            on_motion(case, mode, seed, motion)
     summary = _summary(rows)
     return {
         "seeds": list(seeds),
@@ -329,10 +334,7 @@ def _measure(
 
 def _span(motion: Motion, start: int, stop: int) -> Motion:
     """Frames start..stop of `motion` (3 more at the end: jerk's third difference needs them)."""
-    end = min(stop + 3, motion.num_frames)
-    return Motion(
-        motion.skeleton, motion.rotations[start:end], motion.root_positions[start:end], motion.fps
-    )
+    return motion.slice(start, min(stop + 3, motion.num_frames))
 
 
 def _passed(row: dict[str, Any], with_real: bool) -> bool:
