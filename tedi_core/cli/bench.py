@@ -251,7 +251,8 @@ def _run_response(args: argparse.Namespace) -> int:
         folder = Path(args.figures)
         folder.mkdir(parents=True, exist_ok=True)
         names = [n for n in ("turn-90", "reversal", "walk-stand", "stand-walk") if n in shown]
-        path_plot([(n, shown[n]) for n in names], LEAD, folder / "response-paths.png")
+        around = [(n, shown[n].slice(LEAD - 60, LEAD + 90)) for n in names]  # 2 s, 3 s
+        path_plot(around, 60, folder / "response-paths.png")
         for name, file in (("turn-90", "response-turn.png"), ("walk-stand", "response-stop.png")):
             if name in shown:
                 span = shown[name].slice(LEAD - 15, LEAD + JERK_SPAN)

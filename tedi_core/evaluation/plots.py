@@ -79,11 +79,16 @@ def seam_plot(runs: Sequence[Run], seams: Sequence[int], ref: scores.Reference, 
 
 
 def path_plot(
-    paths: Sequence[tuple[str, Motion]], request: int, path: Path, every: int = 10
+    paths: Sequence[tuple[str, Motion]],
+    request: int,
+    path: Path,
+    every: int = 5,
+    reach: float = 3.0,
 ) -> None:
     """Top-down root paths of `paths` (title, motion), one panel each: the path before frame
     `request` grey, after it black, with the hips' facing drawn every `every` frames (blue
-    after the request) and the request marked (a red dot)."""
+    after the request) and the request marked (a red dot); each panel `reach` sizes around
+    the request."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(paths), figsize=(3.2 * len(paths), 3.4), squeeze=False)
     for ax, (title, motion) in zip(axes.flat, paths, strict=True):
@@ -100,6 +105,9 @@ def path_plot(
             color = "tab:blue" if f >= request else "0.6"
             ax.arrow(*xz[f].tolist(), *forward.tolist(), color=color, width=0.005)
         ax.plot(*xz[request].tolist(), "o", color="tab:red", ms=4)
+        cx, cz = xz[request].tolist()
+        ax.set_xlim(cx - reach, cx + reach)
+        ax.set_ylim(cz - reach, cz + reach)
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("x (sizes)", fontsize=8)

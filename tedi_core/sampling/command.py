@@ -38,16 +38,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from tedi_core.data.augment import turn
 from tedi_core.data.features import FeatureLayout
 from tedi_core.data.normalizer import Normalizer
-from tedi_core.data.rotations import sixd_to_matrix
 from tedi_core.data.skeleton import Skeleton, SkeletonError
 
 __all__ = ["Command", "CommandError", "Steering", "ease", "wrap"]
@@ -167,6 +166,13 @@ class Steering:
         self.max_speed = MAX_SPEED * self.size
         self.chain = skeleton.root_chain()
         self.top_joints = [j for j, p in enumerate(skeleton.parents) if p < 0]
+        # the channels a command reads and writes: root displacement, 6D of chain and tops
+        joints = sorted(set(self.chain) | set(self.top_joints))
+        spans = [layout.root_xz] + [layout.joint(j) for j in joints]
+        self.columns = torch.cat([torch.arange(sl.start, sl.stop) for sl in spans])
+        self.sub_xz = slice(0, 2)
+        self.sub = {j: slice(2 + 6 * i, 8 + 6 * i) for i, j in enumerate(joints)}
+        self.mean, self.std = normalizer.mean[self.columns], normalizer.std[self.columns]
         try:
             self.hips: Tensor | None = _hip_line(skeleton)
         except (SkeletonError, ValueError):  # no legs found by name: the yaw stays the model's
@@ -271,12 +277,16 @@ class Steering:
     # -- writing it into x0 -----------------------------------------------------------------
     def facing(self, raw: Tensor) -> Tensor:
         """(N,) the hips' facing of raw feature frames (N, C), radians."""
+        return self._facing(lambda j: raw[:, self.layout.joint(j)])
+
+    def _facing(self, sixd: Callable[[int], Tensor]) -> Tensor:
+        """(N,) the hips' facing from `sixd(j)`, joint j's (N, 6) raw rotations."""
+        assert self.hips is not None, "the facing needs the hips (Steering.hips)"
         world = None
         for j in self.chain:
-            r = sixd_to_matrix(raw[:, self.layout.joint(j)])
+            r = _rotation(sixd(j))
             world = r if world is None else world @ r
         assert world is not None
-        assert self.hips is not None, "facing() needs the hips (Steering.hips)"
         line = world @ self.hips.to(world)  # (N, 3): left hip minus right hip, in the world
         return torch.atan2(-line[:, 2], line[:, 0])  # the ground normal to it, forward
 
@@ -285,7 +295,9 @@ class Steering:
     ) -> Tensor:
         """x0 (C, K) normalised with `command` written at the positions of its frames where
         `free` (K,) bool (positions no guide or trajectory holds): the root's displacement at
-        all of them, the facing from buffer position `facing_from` on."""
+        all of them, the facing from buffer position `facing_from` on. Only the channels it
+        reads or writes are denormalised (`self.columns`): this runs for every steered
+        stream at every step."""
         k = x0.shape[1]
         first = max(command.frame - head, 0)
         if first >= k:
@@ -294,33 +306,55 @@ class Steering:
         pos = pos[free[first:]]
         if pos.numel() == 0:
             return x0
-        frames = (head + pos).cpu()
-        speed, heading, facing = command.target(frames)
-        raw = self.normalizer.denormalize(x0[:, pos].T.double())  # (N, C)
+        speed, heading, facing = command.target((head + pos).cpu())
+        cols = self.columns.to(x0.device)
+        mean, std = self.mean.to(x0), self.std.to(x0)
+        whole = pos.numel() == k - first  # no guide in the way: one slice
+        part = x0[cols, first:] if whole else x0[cols][:, pos]
+        sub = part.T * std + mean  # (N, S) raw values of those channels
         if facing is not None and self.hips is not None:  # where the model can still follow
-            delta = wrap(facing.to(raw) - self.facing(raw))
-            delta = torch.where(pos.cpu() >= facing_from, delta, torch.zeros_like(delta))
-            raw = turn(raw[:, None, :], delta, self.top_joints)[:, 0, :]
+            yaw = self._facing(lambda j: sub[:, self.sub[j]])
+            delta = wrap(facing.to(sub) - yaw)
+            delta = torch.where(pos >= facing_from, delta, torch.zeros_like(delta))
+            cos, sin = delta.cos()[:, None], delta.sin()[:, None]
+            for j in self.top_joints:  # R_y(delta) R: both 6D columns turned about +Y
+                six = sub[:, self.sub[j]]
+                x, z = six[:, [0, 3]], six[:, [2, 5]]
+                six[:, [0, 3]], six[:, [2, 5]] = cos * x + sin * z, cos * z - sin * x
+                sub[:, self.sub[j]] = six
         if speed is not None:
             if heading is None:  # a pace: the direction the model's own root takes
-                heading = self._own_heading(raw, command.start_heading)
-            step = (speed / self.fps).to(raw)
-            raw[:, self.layout.root_xz] = torch.stack(
-                [step * heading.to(raw).sin(), step * heading.to(raw).cos()], dim=1
-            )
+                heading = self._own_heading(sub[:, self.sub_xz], command.start_heading)
+            step = (speed / self.fps).to(sub)
+            heading = heading.to(sub)
+            sub[:, self.sub_xz] = torch.stack([step * heading.sin(), step * heading.cos()], 1)
         out = x0.clone()
-        out[:, pos] = self.normalizer.normalize(raw).T.to(x0.dtype)
+        values = ((sub - mean) / std).T
+        if whole:
+            out[cols, first:] = values
+        else:
+            out[cols[:, None], pos[None, :]] = values
         return out
 
-    def _own_heading(self, raw: Tensor, fallback: float) -> Tensor:
-        """(N,) the direction of the root displacement in raw frames (N, C), averaged over
-        OWN_HEADING frames around each; `fallback` where the root hardly moves."""
-        disp = raw[:, self.layout.root_xz].T[:, None]  # (2, 1, N)
-        kernel = torch.ones(1, 1, OWN_HEADING, dtype=raw.dtype)
+    def _own_heading(self, xz: Tensor, fallback: float) -> Tensor:
+        """(N,) the direction of raw root displacements xz (N, 2), averaged over OWN_HEADING
+        frames around each; `fallback` where the root hardly moves."""
+        disp = xz.T[:, None]  # (2, 1, N)
+        kernel = torch.ones(1, 1, OWN_HEADING, dtype=xz.dtype)
         mean = torch.nn.functional.conv1d(disp, kernel, padding=OWN_HEADING // 2)[:, 0]  # (2, N)
         moving = mean.norm(dim=0) * self.fps / OWN_HEADING > MOVING * self.size
         fallen = torch.full_like(mean[0], fallback)
         return torch.where(moving, torch.atan2(mean[0], mean[1]), fallen)
+
+
+def _rotation(sixd: Tensor) -> Tensor:
+    """(N, 3, 3) rotations of (N, 6) first two columns by Gram-Schmidt: a lean sixd_to_matrix
+    for the x0 predictions of every step (generic values: no degenerate cases to guard)."""
+    a1, a2 = sixd[:, :3], sixd[:, 3:]
+    b1 = a1 / a1.norm(dim=1, keepdim=True).clamp_min(1e-8)
+    b2 = a2 - (b1 * a2).sum(dim=1, keepdim=True) * b1
+    b2 = b2 / b2.norm(dim=1, keepdim=True).clamp_min(1e-8)
+    return torch.stack([b1, b2, torch.linalg.cross(b1, b2)], dim=2)
 
 
 def ease(t: Tensor) -> Tensor:

@@ -3,6 +3,7 @@ from __future__ import annotations
 import csv
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ from tedi_core.model.advice import SamplingAdvice
 from tedi_core.model.checkpoint import load_model, read_checkpoint, save_checkpoint
 from tedi_core.model.config import ModelConfig, TrainConfig, read_config
 from tedi_core.model.distributed import DistInfo
+from tedi_core.model.gaits import gaits_of
 from tedi_core.model.schedule import staircase
 from tedi_core.model.train import Trainer, chained_labels, lr_factor, sample_training_levels
 from tests.helpers.training import TINY, trainer
@@ -175,6 +177,14 @@ def test_a_conditioned_warm_start_begins_as_the_model_it_starts_from(
     warm.run()
     after = load_model(tmp_path / "warm" / "model.pt")
     assert after.config.vocabulary == vocab and after.advice == SamplingAdvice.from_dict(advised)
+    walks = [
+        float(corpus.features[i][:, :2].double().norm(dim=1).mean()) * corpus.fps
+        for i in range(len(corpus.clips))
+        if corpus.features[i].shape[0] >= 60
+    ]
+    table = gaits_of(after.metadata)  # the walks' median ground speed, in sizes/s
+    assert table is not None and list(table.speeds) == ["walk"]
+    assert table.speeds["walk"] * corpus.skeleton.size() == pytest.approx(statistics.median(walks))
     with torch.no_grad():
         with_labels = after.network(x, levels, labels=labels)
         assert not torch.allclose(with_labels, after.network(x, levels))

@@ -74,7 +74,7 @@ def test_the_json_of_a_stream_continues_it_bit_for_bit(sampler: RollingSampler) 
         ("buffer", None, "not finite"),
         ("levels", None, r"levels must lie in \[0, "),
         ("warmup_stride", 0, "warmup_stride must lie"),
-        ("head", -10**6, "head -1000000 is below"),
+        ("head", -(10**6), "head -1000000 is below"),
         ("recent", torch.zeros(3, 1), "stream recent has shape"),
         ("labels", torch.zeros(3, 16, dtype=torch.long), "labels must be"),
         ("label_base", torch.tensor([0, 9]), "label_base row 1 holds ids outside"),
