@@ -182,10 +182,13 @@ class ControlInput(Strict):
     )
 
 
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]  # [x, z] in a response
+
+
 class ControlSet(BaseModel):
     frame: int = Field(description="seq of the first frame that answers the command")
-    velocity: tuple[float, float] | None
-    facing: tuple[float, float] | None
+    velocity: Pair | None
+    facing: Pair | None
     action: str | None = Field(
         None, description="the action in force from frame: the gait the speed picked, or yours"
     )
@@ -193,8 +196,8 @@ class ControlSet(BaseModel):
 
 
 class ControlStatus(BaseModel):
-    velocity: tuple[float, float] | None
-    facing: tuple[float, float] | None
+    velocity: Pair | None
+    facing: Pair | None
     frame: int = Field(description="seq from which it answers")
 
 

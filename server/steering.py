@@ -41,8 +41,8 @@ def apply(session: Session, sampler: RollingSampler, command: ControlInput) -> C
     session.control = None if st.command is None else (command, session.offset + frame)
     return ControlSet(
         frame=session.offset + frame,
-        velocity=command.velocity,
-        facing=command.facing,
+        velocity=_pair(command.velocity),
+        facing=_pair(command.facing),
         action=action,
         ramp_frames=0 if st.command is None else st.command.ramp,
     )
@@ -52,7 +52,13 @@ def status(session: Session) -> ControlStatus | None:
     if session.control is None:
         return None
     command, frame = session.control
-    return ControlStatus(velocity=command.velocity, facing=command.facing, frame=frame)
+    return ControlStatus(
+        velocity=_pair(command.velocity), facing=_pair(command.facing), frame=frame
+    )
+
+
+def _pair(value: tuple[float, float] | None) -> list[float] | None:
+    return None if value is None else list(value)
 
 
 def parse_message(data: dict[str, Any]) -> ControlInput:

@@ -206,6 +206,11 @@ def _add_response(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--json", action="store_true", help="print the whole report as JSON")
     p.add_argument("--out", help="also write the JSON report to this file")
     p.add_argument(
+        "--markdown",
+        metavar="FILE",
+        help="write the summary as the kept 'Response' section of this page (docs/evaluation.md)",
+    )
+    p.add_argument(
         "--figures",
         metavar="DIR",
         help="draw the first seed's commanded cases there: response-paths.png (root paths from "
@@ -217,9 +222,10 @@ def _add_response(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 def _run_response(args: argparse.Namespace) -> int:
     from tedi_core.data.dataset import load_corpus
     from tedi_core.data.motion import Motion
+    from tedi_core.evaluation.markdown import replace_kept_section
     from tedi_core.evaluation.plots import path_plot
     from tedi_core.evaluation.render import filmstrip
-    from tedi_core.evaluation.response import JERK_SPAN, LEAD, Case, response_bench
+    from tedi_core.evaluation.response import JERK_SPAN, LEAD, Case, markdown, response_bench
 
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
@@ -259,6 +265,14 @@ def _run_response(args: argparse.Namespace) -> int:
                 title = f"{name} by command, seed {seeds[0]}: 0.5 s before the request to 2 s after"
                 filmstrip(span, folder / file, panels=10, title=title)
     report["threads"] = torch.get_num_threads()
+    if args.markdown:
+        options = [
+            f"--{name.replace('_', '-')} {value}"
+            for name, value in vars(args).items()
+            if name in ("checkpoint", "data", "seeds", "threads", "figures") and value is not None
+        ]
+        command = " ".join(["tedi-bench response", *options, f"--markdown {args.markdown}"])
+        replace_kept_section(Path(args.markdown), markdown(report, command), "tedi-bench response")
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
     if args.json:

@@ -78,30 +78,49 @@ read against.
 """
 
 
-KEPT_START = "<!-- kept: written by bench/labels.py -->"  # a section tedi-eval report keeps
+KEPT_PREFIX = "<!-- kept: written by "  # sections tedi-eval report keeps, one per writer
 KEPT_END = "<!-- end kept -->"
 
 
+def kept_start(writer: str) -> str:
+    """The line that opens the kept section `writer` writes (a command or a script)."""
+    return f"{KEPT_PREFIX}{writer} -->"
+
+
+KEPT_START = kept_start("bench/labels.py")
+
+
 def kept_section(path: Path) -> list[str]:
-    """The lines of `path` between KEPT_START and KEPT_END (inclusive), [] if none."""
+    """Every kept section of `path`, markers included, in the order they stand ([] if none)."""
     if not path.exists():
         return []
-    lines = path.read_text().splitlines()
-    if KEPT_START not in lines or KEPT_END not in lines:
-        return []
-    return lines[lines.index(KEPT_START) : lines.index(KEPT_END) + 1]
+    out: list[str] = []
+    inside = False
+    for line in path.read_text().splitlines():
+        inside = inside or line.startswith(KEPT_PREFIX)
+        if inside:
+            out.append(line)
+        if line == KEPT_END:
+            inside = False
+    return out
 
 
-def replace_kept_section(path: Path, section: list[str]) -> None:
-    """Write `section` (without markers) into `path` between the markers, before the metric
-    definitions, replacing what was there."""
+def replace_kept_section(path: Path, section: list[str], writer: str = "bench/labels.py") -> None:
+    """Write `section` (without markers) into `path` as `writer`'s kept section, where it
+    stands or else before the metric definitions, replacing what was there."""
+    start = kept_start(writer)
     lines = path.read_text().splitlines()
-    if KEPT_START in lines and KEPT_END in lines:
-        end = lines.index(KEPT_END) + 1
+    at = None
+    if start in lines:
+        at = lines.index(start)
+        end = lines.index(KEPT_END, at) + 1
         end += end < len(lines) and lines[end] == ""  # the blank line written after it
-        del lines[lines.index(KEPT_START) : end]
-    at = lines.index("## Metric definitions") if "## Metric definitions" in lines else len(lines)
-    lines[at:at] = [KEPT_START, *section, KEPT_END, ""]
+        del lines[at:end]
+    if at is None:
+        at = (
+            lines.index("## Metric definitions") if "## Metric definitions" in lines else len(lines)
+        )
+    lines[at:at] = [start, *section, KEPT_END, ""]
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -358,3 +358,53 @@ def _real_json(real: RealGaits) -> dict[str, Any]:
         "jerk_p95_all_data": round(real.jerk_p95_all, 1),
         "skating": {a: round(v, 3) for a, v in real.skating.items()},
     }
+
+
+def markdown(report: dict[str, Any], command: str) -> list[str]:
+    """The "Response" section of docs/evaluation.md (a kept section: markdown.py)."""
+    real = report["real"]
+    lines = [
+        "## Response to live commands and label switches (the shipped model)",
+        "",
+        "Written by `tedi-bench response` (kept when `tedi-eval report` rewrites this file):",
+        "",
+        f"    {command}",
+        "",
+        f"Seeds {', '.join(str(s) for s in report['seeds'])}, s = {report['frames_per_step']}, "
+        "the checkpoint's sampling advice, foot lock on. Each stream walks (runs, stands) for "
+        f"{report['lead_frames']} frames, then one request; frames are counted from the "
+        "request. The worst seed of each case:",
+        "",
+        "| case | by | half-way (frames) | 90 % (frames) | steady speed error | peak jerk / real "
+        "p95 of the gaits | (of all real data) | skating / real of the gaits | bars met |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def cell(value: object) -> str:
+        return "-" if value is None else str(value)
+
+    for r in report["summary"]:
+        lines.append(
+            f"| {r['case']} | {r['mode']} | {cell(r['half'])} | {cell(r['ninety'])} | "
+            f"{cell(r['steady_error'])} | {cell(r['jerk_ratio'])} | "
+            f"{cell(r['jerk_ratio_all_data'])} | {cell(r['skating_ratio'])} | "
+            f"{'yes' if r['passed'] else 'no'} |"
+        )
+    bars = report["bars"]
+    lines += [
+        "",
+        f"Bars: half-way within {bars['half']} frames, 90 % within {bars['ninety']}, steady "
+        f"speed within {bars['steady_error']:.0%} of the command, peak jerk and skating at most "
+        f"{bars['jerk_ratio']}x real. A command adds no forward pass "
+        f"(`extra_forward_passes_per_command`: {report['extra_forward_passes_per_command']}).",
+    ]
+    if real is not None:
+        lines += [
+            "",
+            "Real references (the clips of each gait): jerk p95 "
+            + ", ".join(f"{a} {v:g}" for a, v in sorted(real["jerk_p95"].items()))
+            + f" sizes/s^3 (all real data {real['jerk_p95_all_data']:g}); skating "
+            + ", ".join(f"{a} {v:g}" for a, v in sorted(real["skating"].items()))
+            + ".",
+        ]
+    return lines

@@ -251,6 +251,24 @@ def test_a_kept_section_is_replaced_in_place_before_the_definitions(tmp_path: Pa
     assert lines.index(KEPT_END) < lines.index("## Metric definitions")
 
 
+def test_kept_sections_of_several_writers_live_side_by_side(tmp_path: Path) -> None:
+    from tedi_core.evaluation.markdown import KEPT_END, kept_section, kept_start
+    from tedi_core.evaluation.markdown import replace_kept_section as replace
+
+    page = tmp_path / "evaluation.md"
+    page.write_text("# Evaluation\n\n## Metric definitions\n")
+    replace(page, ["## Labels", "one"])
+    replace(page, ["## Response", "a"], writer="tedi-bench response")
+    replace(page, ["## Response", "b"], writer="tedi-bench response")
+    labels, response = kept_start("bench/labels.py"), kept_start("tedi-bench response")
+    assert kept_section(page) == [
+        *(labels, "## Labels", "one", KEPT_END),
+        *(response, "## Response", "b", KEPT_END),
+    ]
+    replace(page, ["## Labels", "two"])  # each writer's in its place
+    assert kept_section(page)[:4] == [labels, "## Labels", "two", KEPT_END]
+
+
 def test_a_report_is_printed_and_written_where_asked(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
