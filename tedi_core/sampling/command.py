@@ -317,11 +317,11 @@ class Steering:
             delta = wrap(facing.to(sub) - yaw)
             delta = torch.where(pos >= facing_from, delta, torch.zeros_like(delta))
             cos, sin = delta.cos()[:, None], delta.sin()[:, None]
-            for j in self.top_joints:  # R_y(delta) R: both 6D columns turned about +Y
-                six = sub[:, self.sub[j]]
-                x, z = six[:, [0, 3]], six[:, [2, 5]]
-                six[:, [0, 3]], six[:, [2, 5]] = cos * x + sin * z, cos * z - sin * x
-                sub[:, self.sub[j]] = six
+            for j in self.top_joints:  # R_y(delta) R, R orthonormalised: a rotation's 6D
+                r = _rotation(sub[:, self.sub[j]])  # (N, 3, 3)
+                x, y, z = r[:, 0, :2], r[:, 1, :2], r[:, 2, :2]  # rows, first two columns
+                turned = torch.stack([cos * x + sin * z, y, cos * z - sin * x], dim=1)
+                sub[:, self.sub[j]] = turned.transpose(1, 2).reshape(-1, 6)
         if speed is not None:
             if heading is None:  # a pace: the direction the model's own root takes
                 heading = self._own_heading(sub[:, self.sub_xz], command.start_heading)
