@@ -181,7 +181,14 @@ def _summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         for key in ("half", "ninety"):
             values = [r[key] for r in group]
             worst[key] = None if None in values else max(values)
-        for key in ("steady_error", "jerk_ratio", "jerk_ratio_all_data", "skating_ratio"):
+        for key in (
+            "steady_error",
+            "jerk_ratio",
+            "jerk_ratio_all_data",
+            "skating_ratio",
+            "jerk_ratio_before",
+            "skating_ratio_before",
+        ):
             values = [r[key] for r in group if r.get(key) is not None]
             worst[key] = max(values) if values else None
         worst["passed"] = all(r["passed"] for r in group)
@@ -328,6 +335,8 @@ def _measure(
         row["jerk_ratio"] = round(peak / ref_jerk, 2)
         row["jerk_ratio_all_data"] = round(peak / real.jerk_p95_all, 2)
         row["skating_ratio"] = round(skate / ref_skate, 2)
+        row["jerk_ratio_before"] = round(row["peak_jerk_before"] / ref_jerk, 2)
+        row["skating_ratio_before"] = round(row["skating_before"] / ref_skate, 2)
     row["passed"] = _passed(row, real is not None)
     return row
 
@@ -376,8 +385,9 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
         "request. The worst seed of each case:",
         "",
         "| case | by | half-way (frames) | 90 % (frames) | steady speed error | peak jerk / real "
-        "p95 of the gaits | (of all real data) | skating / real of the gaits | bars met |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "p95 of the gaits | (of all real data) | (2 s before the request) | skating / real of "
+        "the gaits | (2 s before) | bars met |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(value: object) -> str:
@@ -387,7 +397,8 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
         lines.append(
             f"| {r['case']} | {r['mode']} | {cell(r['half'])} | {cell(r['ninety'])} | "
             f"{cell(r['steady_error'])} | {cell(r['jerk_ratio'])} | "
-            f"{cell(r['jerk_ratio_all_data'])} | {cell(r['skating_ratio'])} | "
+            f"{cell(r['jerk_ratio_all_data'])} | {cell(r['jerk_ratio_before'])} | "
+            f"{cell(r['skating_ratio'])} | {cell(r['skating_ratio_before'])} | "
             f"{'yes' if r['passed'] else 'no'} |"
         )
     bars = report["bars"]
@@ -395,7 +406,9 @@ def markdown(report: dict[str, Any], command: str) -> list[str]:
         "",
         f"Bars: half-way within {bars['half']} frames, 90 % within {bars['ninety']}, steady "
         f"speed within {bars['steady_error']:.0%} of the command, peak jerk and skating at most "
-        f"{bars['jerk_ratio']}x real. A command adds no forward pass "
+        f'{bars["jerk_ratio"]}x real. The columns "2 s before" measure the same stream in its '
+        "steady state before the request, against the same reference: what the transition adds "
+        "is the difference. A command adds no forward pass "
         f"(`extra_forward_passes_per_command`: {report['extra_forward_passes_per_command']}).",
     ]
     if real is not None:

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from tedi_core.cli.bench import main
-from tests.helpers.checkpoints import tiny_checkpoint
+from tests.helpers.checkpoints import save_model, tiny_checkpoint
+from tests.helpers.models import tiny_conditioned_model
 
 REPORT_KEYS = {"gflop_per_frame", "parameters", "window", "device", "threads", "torch", "results"}
 ROW_KEYS = {
@@ -148,3 +149,33 @@ def test_sampler_bench_reports_streaming_rows(
         assert r["frames_per_s_total"] == pytest.approx(
             r["streams"] * r["frames_per_step"] / (r["ms_per_step_p50"] / 1e3), rel=0.01
         )
+
+
+def test_response_reports_every_case_and_writes_its_section_and_figures(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = save_model(tiny_conditioned_model(), tmp_path / "cond.pt")
+    page = tmp_path / "evaluation.md"
+    page.write_text("# Evaluation\n\n## Metric definitions\n")
+    argv = ["response", "--checkpoint", path, "--seeds", "1", "--json"]
+    argv += ["--markdown", str(page), "--figures", str(tmp_path / "figs"), "--threads", "1"]
+    assert main(argv) == 0  # no --data: no verdict, so no failure either
+    report = json.loads(capsys.readouterr().out)
+    assert report["passed"] is None and report["threads"] == 1
+    assert {r["case"] for r in report["summary"]} >= {"walk-run", "turn-90", "reversal"}
+    text = page.read_text()
+    assert "<!-- kept: written by tedi-bench response -->" in text
+    assert "| walk-run | command |" in text
+    assert "--seeds 1" in text and text.index("## Response") < text.index("## Metric definitions")
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == [
+        "response-paths.png",
+        "response-stop.png",
+        "response-turn.png",
+    ]
+
+
+def test_response_refuses_a_model_without_a_speed_table(
+    checkpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["response", "--checkpoint", checkpoint]) == 2
+    assert "gait speed table" in capsys.readouterr().err
