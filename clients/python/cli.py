@@ -423,19 +423,24 @@ class Meter:
         return figures
 
 
+def _session_of(client: Client, args: argparse.Namespace, doing: str) -> tuple[Session, bool]:
+    """The session --session and --token name, or a new one from the options (said on
+    stderr, as `doing --session ID --token=T`); and whether it was created here."""
+    if args.session is not None:
+        return client.session(args.session, args.token), False
+    session = client.create_session(
+        seed=args.seed,
+        frames_per_step=args.frames_per_step,
+        action=args.action,
+        style=args.style,
+        guidance=args.guidance,
+    )
+    print(f"{doing} --session {session.id} --token={session.token}", file=sys.stderr)
+    return session, True
+
+
 def _watch(client: Client, args: argparse.Namespace) -> int:
-    created = args.session is None
-    if created:
-        session = client.create_session(
-            seed=args.seed,
-            frames_per_step=args.frames_per_step,
-            action=args.action,
-            style=args.style,
-            guidance=args.guidance,
-        )
-        print(f"watching --session {session.id} --token={session.token}", file=sys.stderr)
-    else:
-        session = client.session(args.session, args.token)
+    session, created = _session_of(client, args, "watching")
     fps = client.skeleton().fps
     count = None if args.seconds is None else max(1, round(args.seconds * fps))
     meter = Meter(fps)
@@ -657,18 +662,7 @@ def _drive(client: Client, args: argparse.Namespace) -> int:
     skeleton = client.skeleton()
     fps = skeleton.fps
     count = max(1, round((script[-1].t + args.tail) * fps) + 1)
-    created = args.session is None
-    if created:
-        session = client.create_session(
-            seed=args.seed,
-            frames_per_step=args.frames_per_step,
-            action=args.action,
-            style=args.style,
-            guidance=args.guidance,
-        )
-        print(f"driving --session {session.id} --token={session.token}", file=sys.stderr)
-    else:
-        session = client.session(args.session, args.token)
+    session, created = _session_of(client, args, "driving")
     frames: list[Frame] = []
     sent: list[Sent] = []
     try:
