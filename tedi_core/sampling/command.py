@@ -1,34 +1,37 @@
 """Live locomotion commands: the root's wanted ground velocity and facing, answered at once.
 
 A game steers with a stick: "go this way at this speed", changed every frame. A Command holds
-what was asked and where the stream was when it was asked, and every step writes it into the
-x0 prediction at buffer positions >= margin, as inpainting does with pins:
-    - the root's xz displacement of each frame, along a ramp from the ground velocity the stream
-      had at the command's first frame to the commanded one: speed and direction eased
-      separately (a turn keeps its speed, a reversal is a U-turn), over `ramp` frames;
-    - with a facing (or, without one, the direction of travel while the command moves), the
-      body's yaw: the top joints are turned about the vertical axis so that the hips face the
-      ramped direction; the body's pitch and roll, and every other joint, stay the model's.
-The model fills in the rest: the first `margin` positions are its own, so the motion eases into
-the command, and the body's joints follow the root the network sees at every level.
+what was asked, where the stream was at the command's first frame (the frame after the next
+one out, RollingSampler.steer) and where its ramp goes. Every step writes it into the x0
+prediction, as inpainting writes pins (free positions only: guides keep their own root):
+    - the root's xz displacement at every buffer position from the command's first frame on,
+      along the ramp from the stream's ground velocity to the commanded one;
+    - the facing (the given one; else the direction of travel; else, stopping, where the body
+      faced) from buffer position `margin` on: the top joints' rotations are turned about the
+      vertical axis so that the hips face the ramped direction. Pitch, roll and every other
+      joint stay the model's, and the first positions are left to the model to ease into it.
+The network sees the commanded root at every noise level and moves the body to match.
 
 Why the answer is quick: the buffer commits to its motion about K frames ahead, whatever its
-labels say, but its root channels are written at every position from `margin` on, so the frames
-that leave the buffer `margin` frames after a command already travel as commanded.
+labels say, and relabelling or re-noising it changes the frames that leave it next only a
+little (docs/sampling.md, "Live commands", has the candidates measured). The root channels
+written at every position from the next frame on make those frames travel as commanded.
 
 The ramp. A speed change takes |dv| / ACCEL seconds (people accelerate with roughly
-2-3 m/s^2), a turn |dangle| / TURN_RATE, at least MIN_RAMP and at most MAX_RAMP; both ease in and
-out (smoothstep), so acceleration has no step, the jerk stays bounded. A command given during a
-ramp starts from where the ramp is at its own first frame: bursts of commands stay continuous.
+2-3 m/s^2), a change of the direction of travel or of the facing |dangle| / TURN_RATE, at
+least MIN_RAMP and at most MAX_RAMP; speed and direction are eased separately (smoothstep: no
+step in acceleration), and the speed dips on the way through a sharp turn (DIP: a reversal
+stops, turns and sets off). A command given during a ramp starts from where that ramp is at
+its own first frame, so a stick's stream of commands stays continuous.
 
-Where the stream was. At the command's first frame f = head + margin the stream's velocity and
-facing are read from the previous command's ramp if one was in force, else from the buffer's
-frames at positions margin .. margin + READ: nearly clean (levels that low carry little noise),
-averaged to quiet what noise they have.
+Where the stream was. Without a command in force, the stream's velocity and facing are read
+from the buffer's frames at positions lead .. lead + READ: nearly clean (levels that low carry
+little noise), averaged to quiet what noise they have. While the stream warms up the buffer is
+noise: the command is then in force at once.
 
-Gaits. With a conditioned model the commanded speed can pick the action (`gait_for`): the
-locomotion actions' real median ground speeds are stored with the checkpoint (model/gaits.py),
-and a command picks the nearest gait on a log scale; standing is "no action".
+A pace (`pace`, no velocity) is a ground speed alone: the direction stays the model's own (the
+root displacement's direction in its x0, averaged over OWN_HEADING frames). Quick label switches
+use it (RollingSampler.switch_labels); which gait a speed picks is model/gaits.py's.
 
 Units: velocities in the skeleton's units per second in the world xz plane (the features'
 units), headings in radians as atan2(x, z) about +Y (augment.turn adds to them).
@@ -57,13 +60,14 @@ MIN_RAMP = 0.2  # seconds: the shortest ramp (motion matching blends over about 
 MAX_RAMP = 0.8  # seconds: the longest
 MOVING = 0.1  # sizes per second: slower than this, the body has no direction of travel
 MAX_SPEED = 10.0  # sizes per second (about 10 m/s, a sprint): the fastest command accepted
-DIP = 1.0  # a turn of a radians slows to (1 - DIP (a/pi)^2) of its speed half-way: a reversal stops
+DIP = 1.0  # a turn of a radians slows to 1 - DIP (a / pi)^2 of its speed half-way through
 READ = 5  # buffer positions read for the stream's velocity and facing
 OWN_HEADING = 9  # frames over which a pace reads the direction of the model's own root (odd)
 
 
 class CommandError(ValueError):
-    """A command the stream cannot take: non-finite or beyond MAX_SPEED (the message says)."""
+    """A command the stream cannot take: not two finite numbers, beyond MAX_SPEED, a zero
+    facing, or a facing the skeleton has no hips for (the message says which)."""
 
 
 @dataclass(frozen=True)

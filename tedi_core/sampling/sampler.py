@@ -56,6 +56,12 @@ frames ahead), and every frame from n on carries the new labels. A smaller n (do
 frame out, `head`) relabels the buffer's frames from n at once: a quicker change, planned over
 fewer frames.
 
+Live commands. steer(stream, velocity, facing) keeps a Command on the stream (command.py): from
+the frame after the next one out, every step writes a ramped root velocity (and facing) into
+the stream's x0 prediction, after the pins, where no guide or trajectory holds the root; no
+pass is added. switch_labels() is a quick label switch: the buffer relabelled from that frame,
+and the root paced at the new action's real speed (model/gaits.py).
+
 Classifier-free guidance (Ho & Salimans 2022). A labelled stream with guidance scale w != 1 is
 run twice in the same batched forward pass, with its labels and with none:
 x0 = x0_none + w (x0_labels - x0_none). w = 1 is the plain conditional model (one pass), w = 0
