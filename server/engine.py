@@ -297,8 +297,11 @@ class Engine:
         """Under the lock: each session's newest WebSocket command (steering.py), before the
         step that answers it; one that fails is logged and dropped, the session goes on."""
         for x in live:
-            command, x.pending_control = x.pending_control, None
-            if command is None or x.closed:
+            try:
+                command = x.pending_control.pop()
+            except IndexError:
+                continue
+            if x.closed:
                 continue
             try:
                 steering.apply(x, self.samplers[x.s], command)

@@ -103,7 +103,10 @@ class Session:
         self.primed = False  # a client came and its lookahead was filled once (starting)
         self.auto_gait = True  # no action set by the client: a command's speed picks it
         self.control: tuple[ControlInput, int] | None = None  # the command in force, its seq
-        self.pending_control: ControlInput | None = None  # newest from the WebSocket, unapplied
+        # the newest WebSocket command not applied yet: the loop appends, the engine pops (a
+        # deque's append and pop are atomic, so a command sent while the engine takes the last
+        # one is never lost; maxlen 1: the newest replaces an older one)
+        self.pending_control: deque[ControlInput] = deque(maxlen=1)
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------

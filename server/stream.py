@@ -227,7 +227,7 @@ async def _read_incoming(
                 if not outbox.full():  # a flood of bad messages is answered in part
                     outbox.put_nowait({"type": "error", "for": "control", "message": str(err)})
                 continue
-            session.pending_control = command
+            session.pending_control.append(command)
             session.touch()
             state.engine.wake()  # applied at its next tick, due or not
     except (WebSocketDisconnect, RuntimeError):
