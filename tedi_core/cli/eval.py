@@ -28,7 +28,7 @@ from tqdm import tqdm
 from tedi_core.data.bvh import BvhError, read_bvh
 from tedi_core.data.features import decode_motion
 from tedi_core.data.motion import Motion
-from tedi_core.data.skeleton import SkeletonError
+from tedi_core.data.skeleton import Skeleton, SkeletonError
 from tedi_core.evaluation import classifier, scores
 from tedi_core.evaluation.classifier import ClassifierConfig
 
@@ -42,7 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True)
     metrics = commands.add_parser(
-        "metrics", help="score BVH files against a folder of real BVH files"
+        "metrics",
+        help="score BVH files against a folder of real BVH files",
+        description="Score generated BVH files against real ones (docs/evaluation.md, "
+        "'Metric definitions'). A figure the motions are too short or too unequal for is left "
+        "out (null in JSON, with the reason under 'unscored'); a motion whose joints barely "
+        "move (mean joint speed under 5 %% of the reference's) is reported FROZEN. Exit codes: "
+        "0 scored, 1 scored and frozen, 2 bad input (a message says what).",
     )
     metrics.add_argument("--generated", required=True, help="a BVH file or a folder of them")
     metrics.add_argument("--reference", required=True, help="folder of real BVH files (recursive)")
@@ -144,12 +150,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _metrics(args: argparse.Namespace) -> int:
-    generated = _read_motions(Path(args.generated), "generated")
     reference = _read_motions(Path(args.reference), "reference")
-    names = reference[0].skeleton.names
-    for m in generated:
-        if m.skeleton.names != names:
-            raise SkeletonError("generated and reference motions have different skeletons")
+    skeleton = reference[0].skeleton
+    # the reference's root, not one found in the data: a frozen clip moves no joint at all
+    generated = _read_motions(Path(args.generated), "generated", skeleton)
     fps = reference[0].fps
     reference = [m.resample(fps) for m in reference]
     generated = [m.resample(fps) for m in generated]
@@ -162,13 +166,25 @@ def _metrics(args: argparse.Namespace) -> int:
         name = Path(spec.rsplit("@", 1)[0]).stem
         for key in ("joint_error", "pj_into_guide"):
             row[f"guide_{name}_{key}"] = sum(e[key] for e in errors) / len(errors)
+    frozen = scores.is_frozen(row)
+    missing = scores.unscored(row, generated, ref)
     if args.json:
-        print(json.dumps({"metrics": row, "reference": ref.lines()}, indent=2))
+        figures = {k: (v if math.isfinite(v) else None) for k, v in row.items()}
+        out = {"metrics": figures, "frozen": frozen, "unscored": missing, "reference": ref.lines()}
+        print(json.dumps(out, indent=2))
     else:
         width = max(len(k) for k in row)
         for key, value in row.items():
-            print(f"{key:<{width}}  {value:.4g}")
-    return 0 if all(math.isfinite(v) for v in row.values()) else 1
+            print(f"{key:<{width}}  {value:.4g}" if math.isfinite(value) else f"{key:<{width}}  -")
+        for key, why in missing.items():
+            print(f"{key}: not scored, {why}")
+    if frozen:
+        print(
+            f"FROZEN: the generated joints move at {row['speed_ratio_mean']:.1%} of the "
+            "reference's mean speed",
+            file=sys.stderr,
+        )
+    return 1 if frozen else 0
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -259,13 +275,18 @@ def _generated_files(path: Path) -> list[Path]:
     return files
 
 
-def _read_motions(path: Path, what: str) -> list[Motion]:
+def _read_motions(path: Path, what: str, like: Skeleton | None = None) -> list[Motion]:
+    """The motions of a BVH file or folder; with `like`, each must have its joints, and its
+    root joint is `like`'s."""
     files = [path] if path.is_file() else sorted(path.rglob("*.bvh"))
     if not files:
         raise ValueError(f"no .bvh files in the {what} path {path}")
     out = []
     for f in tqdm(files, desc=f"reading {what}", unit="file", file=sys.stderr, leave=False):
-        out.append(Motion.from_bvh(read_bvh(f)))
+        bvh = read_bvh(f)
+        if like is not None and tuple(bvh.names) != like.names:
+            raise SkeletonError(f"{f}: its skeleton is not the reference's (other joints)")
+        out.append(Motion.from_bvh(bvh, None if like is None else like.root))
     return out
 
 

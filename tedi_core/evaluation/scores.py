@@ -16,6 +16,11 @@ Every definition is written out in docs/evaluation.md; in short:
                                  TRANSITION_FRAMES frames around each transition (seam, guide)
     speed_curve, variance_curve  per 60-frame window: mean root-relative joint speed and the
                                  variance of root-relative joint positions (the collapse curves)
+    speed_ratio_mean             the mean root-relative joint speed over every frame, against the
+                                 reference's; under FROZEN the motion is frozen (`is_frozen`)
+
+A figure the motions are too short or too unequal for is NaN in `score`'s row, and `unscored`
+says why (the CLI prints it and writes null to JSON); nothing raises for a short or still clip.
 
 Lengths are in skeleton sizes (about a leg), time in seconds.
 """
@@ -32,7 +37,12 @@ from torch import Tensor
 
 from tedi_core.data.motion import Motion
 from tedi_core.evaluation.bodyparts import BodyParts, facing
-from tedi_core.evaluation.features import geometric_features, kinetic_features, window_frames
+from tedi_core.evaluation.features import (
+    geometric_features,
+    kinetic_features,
+    window_frames,
+    window_starts,
+)
 from tedi_core.evaluation.metrics import foot_skate, jerk, root_relative_speed, window_variance
 
 COLLAPSE_WINDOW = 60  # frames per point of the collapse curves (the paper's windowed variance)
@@ -207,35 +217,82 @@ def score(
     last minute): `*_min` is the lowest window, `*_last_minute` the mean of the last 60 s,
     `*_worst_minute` the lowest mean over a whole minute.
     """
-    kin = ref.kinetic.normalise(_features(motions, ref.window, kinetic_features))
-    geo = ref.geometric.normalise(_features(motions, ref.window, geometric_features))
-    long_enough = [m for m in motions if m.num_frames >= COLLAPSE_WINDOW]
-    if not long_enough:
-        raise ValueError(f"no motion has {COLLAPSE_WINDOW} frames or more")
-    jerks = torch.cat([jerk(m) for m in long_enough]).double()
-    speed, variance = collapse_ratios(long_enough, ref)
-    per_minute = max(1, round(60 * ref.fps / COLLAPSE_WINDOW))
-    equal = len({m.num_frames for m in long_enough}) == 1
-    row = {
-        "fid_kinetic": frechet_distance(kin, ref.kinetic.normalised),
-        "fid_geometric": frechet_distance(geo, ref.geometric.normalised),
-        "diversity_kinetic": diversity(kin),
-        "diversity_geometric": diversity(geo),
-        "foot_skate": statistics.fmean(foot_skate(m) for m in motions),
-        "jerk_mean": float(jerks.mean()),
-        "jerk_p95": float(torch.quantile(jerks, 0.95)),
-        "speed_ratio_min": float(speed.min()),
-        "speed_ratio_last_minute": float(speed[-per_minute:].mean()) if equal else math.nan,
-        "speed_ratio_worst_minute": _worst_minute(speed, per_minute) if equal else math.nan,
-        "variance_ratio_min": float(variance.min()),
-        "variance_ratio_last_minute": float(variance[-per_minute:].mean()) if equal else math.nan,
-        "variance_ratio_worst_minute": _worst_minute(variance, per_minute) if equal else math.nan,
-    }
+    if not motions or min(m.num_frames for m in motions) < 4:
+        raise ValueError("every motion needs 4 frames or more (jerk is a third difference)")
+    row = dict.fromkeys(ROW_KEYS, math.nan)
+    windows = sum(len(window_starts(m.num_frames, ref.window)) for m in motions)
+    if windows >= 2:  # the feature figures need two windows or more
+        kin = ref.kinetic.normalise(_features(motions, ref.window, kinetic_features))
+        geo = ref.geometric.normalise(_features(motions, ref.window, geometric_features))
+        row["fid_kinetic"] = frechet_distance(kin, ref.kinetic.normalised)
+        row["fid_geometric"] = frechet_distance(geo, ref.geometric.normalised)
+        row["diversity_kinetic"] = diversity(kin)
+        row["diversity_geometric"] = diversity(geo)
+    jerks = torch.cat([jerk(m) for m in motions]).double()
+    row["foot_skate"] = statistics.fmean(foot_skate(m) for m in motions)
+    row["jerk_mean"] = float(jerks.mean())
+    row["jerk_p95"] = float(torch.quantile(jerks, 0.95))
+    speeds = torch.cat([root_relative_speed(m).double() for m in motions])
+    row["speed_ratio_mean"] = float(speeds.mean()) / ref.joint_speed
+    long_enough = [m for m in motions if m.num_frames > COLLAPSE_WINDOW]  # a window of speeds
+    if long_enough:
+        speed, variance = collapse_ratios(long_enough, ref)
+        per_minute = max(1, round(60 * ref.fps / COLLAPSE_WINDOW))
+        row["speed_ratio_min"] = float(speed.min())
+        row["variance_ratio_min"] = float(variance.min())
+        if len({m.num_frames for m in long_enough}) == 1:  # one timeline: whole minutes
+            row["speed_ratio_last_minute"] = float(speed[-per_minute:].mean())
+            row["speed_ratio_worst_minute"] = _worst_minute(speed, per_minute)
+            row["variance_ratio_last_minute"] = float(variance[-per_minute:].mean())
+            row["variance_ratio_worst_minute"] = _worst_minute(variance, per_minute)
     if transitions:
         seams = [transition_jerk(m, transitions, ref.jerk_mean) for m in motions]
         row["pj"] = statistics.fmean(s["pj"] for s in seams)
         row["auj"] = statistics.fmean(s["auj"] for s in seams)
     return row
+
+
+ROW_KEYS = (
+    "fid_kinetic",
+    "fid_geometric",
+    "diversity_kinetic",
+    "diversity_geometric",
+    "foot_skate",
+    "jerk_mean",
+    "jerk_p95",
+    "speed_ratio_mean",
+    "speed_ratio_min",
+    "speed_ratio_last_minute",
+    "speed_ratio_worst_minute",
+    "variance_ratio_min",
+    "variance_ratio_last_minute",
+    "variance_ratio_worst_minute",
+)
+FROZEN = 0.05  # a mean joint speed under this fraction of the reference's is a frozen motion
+
+
+def is_frozen(row: dict[str, float]) -> bool:
+    """Whether a row's motion barely moves its joints (FROZEN of the reference's speed)."""
+    return bool(row["speed_ratio_mean"] < FROZEN)
+
+
+def unscored(row: dict[str, float], motions: Sequence[Motion], ref: Reference) -> dict[str, str]:
+    """Why each figure of `row` that is not a number could not be taken from `motions`."""
+    why = {}
+    for key, value in row.items():
+        if math.isfinite(value):
+            continue
+        if key.startswith(("fid", "diversity")):
+            why[key] = f"needs 2 feature windows of {ref.window} frames; the motions have fewer"
+        elif key in ("pj", "auj"):
+            why[key] = "no transition lies inside the motions"
+        elif key.endswith("_min"):
+            why[key] = f"no motion has {COLLAPSE_WINDOW + 1} frames (a collapse window of speeds)"
+        elif key.endswith("minute"):
+            why[key] = "the motions differ in length (or are shorter than a collapse window)"
+        else:
+            why[key] = "not a number"
+    return why
 
 
 def _worst_minute(curve: Tensor, per_minute: int) -> float:

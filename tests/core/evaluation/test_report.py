@@ -212,13 +212,38 @@ def test_metrics_cli_scores_bvh_files_against_a_reference_folder(
             "--json",
         ]
     )
-    out = json.loads(capsys.readouterr().out)
-    assert code == 0
-    assert out["metrics"]["speed_ratio_min"] < 1e-6  # the frozen pose reads as frozen
+    out = json.loads(capsys.readouterr().out, parse_constant=_no_nan)
+    assert code == 1 and out["frozen"] is True  # the frozen pose reads as frozen, loudly
+    assert out["metrics"]["speed_ratio_min"] < 1e-6
     assert out["metrics"]["pj"] >= 0 and out["reference"]["joint_speed"] > 0
     # the frozen clip is its own guide: every pose matches, and nothing jerks into it
     assert out["metrics"]["guide_gen_joint_error"] < 1e-6
     assert out["metrics"]["guide_gen_pj_into_guide"] < 1e-6
+
+
+def _no_nan(constant: str) -> None:
+    raise AssertionError(f"{constant} in the JSON")
+
+
+def test_metrics_cli_scores_clips_too_short_for_some_figures_and_says_why(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ref_dir = tmp_path / "ref"
+    ref_dir.mkdir()
+    for seed, frames in enumerate((300, 400, 500)):  # unequal lengths: no common last minute
+        write_bvh(ref_dir / f"real_{seed}.bvh", dancing(frames, seed=seed).to_bvh())
+    short = tmp_path / "short.bvh"
+    write_bvh(short, dancing(40, seed=7).to_bvh())  # under one feature window of 1 s
+    argv = ["metrics", "--generated", str(short), "--reference", str(ref_dir), "--json"]
+    code = eval_cli.main([*argv, "--window-seconds", "2"])
+    out = json.loads(capsys.readouterr().out, parse_constant=_no_nan)
+    assert code == 0 and out["frozen"] is False
+    assert out["metrics"]["fid_kinetic"] is None
+    assert "feature windows" in out["unscored"]["fid_kinetic"]
+    assert out["metrics"]["speed_ratio_min"] is None and out["metrics"]["jerk_p95"] > 0
+    code = eval_cli.main(["metrics", "--generated", str(ref_dir), "--reference", str(ref_dir)])
+    text = capsys.readouterr().out
+    assert code == 0 and "speed_ratio_last_minute: not scored, the motions differ" in text
 
 
 def test_metrics_cli_refuses_an_empty_folder_with_a_clear_error(
