@@ -114,8 +114,8 @@ def apply(session: Session, sampler: RollingSampler, change: Change) -> LabelsSe
             n, pace = sampler.switch_labels(st, ids, n)
         else:
             n = sampler.set_labels(st, ids, n)
-            if st.command is not None and st.command.velocity is None and st.command.facing is None:
-                st.command = None  # a pace: the planned transition sets the speed
+            if st.command is not None and st.command.pace is not None and st.command.facing is None:
+                st.command = None  # a quick switch's pace: the planned transition sets the speed
         seq = session.offset + n
         if change.action is not None:
             session.auto_gait = change.action == NULL

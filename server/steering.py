@@ -21,7 +21,6 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from tedi_core.model.gaits import gaits_of
 from tedi_core.sampling.command import CommandError
 from tedi_core.sampling.sampler import RollingSampler
 from tedi_server.errors import ApiError
@@ -85,18 +84,16 @@ def decode_text(text: str) -> dict[str, Any] | None:
 def _gait(session: Session, sampler: RollingSampler, frame: int) -> str | None:
     """The action in force from stream `frame` after the command's gait is chosen (None: no
     action, or a model without labels)."""
-    model = sampler.model
     if not sampler.conditioned:
         return None
-    vocab = model.config.vocabulary
+    vocab = sampler.model.config.vocabulary
     st = session.stream
     ids = sampler.labels_in_force(st, frame)
-    gaits = gaits_of(model.metadata)
-    command = st.command
-    if not session.auto_gait or gaits is None or command is None or command.goal_speed is None:
-        return vocab.name("action", int(ids[0]))
     current = vocab.name("action", int(ids[0]))
-    action = gaits.action_for(command.goal_speed / model.skeleton.size(), current)
+    command, gaits = st.command, sampler.gaits
+    if not session.auto_gait or gaits is None or command is None or command.goal_speed is None:
+        return current
+    action = gaits.action_for(command.goal_speed / sampler.model.skeleton.size(), current)
     if action != current:
         ids[0] = vocab.id("action", action)
         sampler.set_labels(st, ids, frame)

@@ -15,7 +15,6 @@ import asyncio
 from fastapi import APIRouter
 
 from tedi_core.data.skeleton import CONTACT_NAMES
-from tedi_core.model.gaits import gaits_of
 from tedi_core.sampling.command import MAX_SPEED
 from tedi_server.routes.deps import StateDep
 from tedi_server.schemas import ClipOut, ControlInfo, JointOut, LabelsOut, SkeletonOut
@@ -57,7 +56,7 @@ async def control_info(state: StateDep) -> ControlInfo:
     (units per second of the skeleton's units; a gait is picked by the commanded speed)."""
     model = state.model
     size = model.skeleton.size()
-    gaits = gaits_of(model.metadata)
+    gaits = state.engine.samplers[min(state.engine.samplers)].gaits
     return ControlInfo(
         max_speed=MAX_SPEED * size,
         gaits={} if gaits is None else {name: speed * size for name, speed in gaits.gaits},

@@ -48,7 +48,7 @@ from tedi_core.data.motion import Motion
 from tedi_core.evaluation.metrics import foot_skate, jerk
 from tedi_core.evaluation.realdata import MIN_FRAMES, root_speed
 from tedi_core.model.checkpoint import TediModel
-from tedi_core.model.gaits import Gaits, gaits_of
+from tedi_core.model.gaits import Gaits
 from tedi_core.sampling.footlock import FootLockConfig
 from tedi_core.sampling.generate import decode_generated
 from tedi_core.sampling.sampler import RollingSampler, Stream
@@ -125,10 +125,10 @@ def response_bench(
     batch; `corpus`: the real data (None: no real references, no verdict); `on_case` is given
     each row, `on_motion` each stream's motion (case, mode, seed, motion: the request at
     frame LEAD)."""
-    gaits = gaits_of(model.metadata)
+    sampler = RollingSampler(model, 1)
+    gaits = sampler.gaits
     if gaits is None or not model.config.vocabulary:
         raise ValueError("the response bench needs a conditioned model with a gait speed table")
-    sampler = RollingSampler(model, 1)
     involved = {g for c in cases for g in (c.before, c.after) if g is not None}
     real = None if corpus is None else real_gaits(corpus, involved)
     runs = [

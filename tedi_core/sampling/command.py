@@ -258,25 +258,17 @@ class Steering:
             speed = None if s is None else float(s[0])
             heading = None if h is None else float(h[0])
             yaw = None if f is None else float(f[0])
-        if buffer is not None:
+        if buffer is not None and (speed is None or heading is None or yaw is None):
+            front = buffer[:, position : position + READ].T.double().cpu()
+            raw = self.normalizer.denormalize(front)
             if speed is None or heading is None:
-                own_speed, own_heading = self._read_velocity(buffer, position)
-                speed = own_speed if speed is None else speed
-                heading = own_heading if heading is None else heading
-            yaw = self._read_facing(buffer, position) if yaw is None else yaw
+                disp = raw[:, self.layout.root_xz].mean(dim=0) * self.fps
+                speed = float(disp.norm()) if speed is None else speed
+                heading = float(torch.atan2(disp[0], disp[1])) if heading is None else heading
+            if yaw is None and self.hips is not None:
+                own = self.facing(raw)
+                yaw = float(torch.atan2(own.sin().mean(), own.cos().mean()))
         return speed or 0.0, heading or 0.0, yaw
-
-    def _read_velocity(self, buffer: Tensor, position: int) -> tuple[float, float]:
-        raw = self.normalizer.denormalize(buffer[:, position : position + READ].T.double().cpu())
-        disp = raw[:, self.layout.root_xz].mean(dim=0) * self.fps
-        return float(disp.norm()), float(torch.atan2(disp[0], disp[1]))
-
-    def _read_facing(self, buffer: Tensor, position: int) -> float | None:
-        if self.hips is None:
-            return None
-        raw = self.normalizer.denormalize(buffer[:, position : position + READ].T.double().cpu())
-        yaw = self.facing(raw)
-        return float(torch.atan2(yaw.sin().mean(), yaw.cos().mean()))
 
     # -- writing it into x0 -----------------------------------------------------------------
     def facing(self, raw: Tensor) -> Tensor:

@@ -195,6 +195,7 @@ class RollingSampler:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
         self.steering = Steering(model.skeleton, model.layout, model.normalizer, model.config.fps)
+        self.gaits = gaits_of(model.metadata)  # the actions' real speeds (None: no table)
 
     # -- starting ---------------------------------------------------------------------------
     def start(
@@ -416,9 +417,8 @@ class RollingSampler:
         command = stream.command
         if n >= stream.head + self.k or (command is not None and command.velocity is not None):
             return n, None  # the command's velocity stands; only its gait changed
-        gaits = gaits_of(self.model.metadata)
         action = self.model.config.vocabulary.name("action", int(labels[0]))
-        speed = None if gaits is None else gaits.speed_of(action)
+        speed = None if self.gaits is None else self.gaits.speed_of(action)
         pace = None if speed is None else speed * self.model.skeleton.size()
         self.steer(stream, None, None if command is None else command.facing, pace, n)
         return n, pace
