@@ -171,7 +171,7 @@ class MotionClassifier:
         if step < 1:
             raise ValueError(f"hop must be at least 1 frame, got {step}")
         frames = self.inputs(motion)
-        starts = torch.arange(0, len(frames) - w + 1, step)
+        starts = torch.arange(0, max(0, len(frames) - w + 1), step)
         windows = frames.unfold(0, w, step).transpose(1, 2) if len(starts) else frames[:0, None]
         return Classification(starts, w, self.predict(windows[: len(starts)]))
 

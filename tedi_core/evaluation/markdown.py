@@ -124,6 +124,9 @@ def replace_kept_section(path: Path, section: list[str], writer: str = "bench/la
     path.write_text("\n".join(lines) + "\n")
 
 
+BASELINE_CONFIG = "tedi_core/configs/small.toml"  # the shipped model's config
+
+
 def write_markdown(report: dict[str, Any], path: Path) -> None:
     rows = report["rows"]
     kept = kept_section(path)
@@ -163,24 +166,68 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         "",
         *_control(report["control"], report["reference"]),
         "",
+        *_pace(report.get("pace")),
         "## How the baselines were trained",
         "",
-        "Same data, network (5.51 M parameters), data pipeline and budget (6,000 steps, batch 32)",
-        "as the shipped default (`tedi_core/configs/default.toml`); only the noise levels differ:",
-        "",
-        "    tedi-train --data ../shared/data/bandai-namco --out runs/eval-outpaint \\",
-        "        --config tedi_core/configs/default.toml --threads 1 \\",
-        "        --p-random 1 --curriculum-steps 6000",
-        "    tedi-train --data ../shared/data/bandai-namco --out runs/eval-staircase \\",
-        "        --config tedi_core/configs/default.toml --threads 1 --p-random 0",
-        "",
-        "The first draws one level per window for every sample (standard DDPM, every frame at the",
-        "same level); the second only ever sees the inference staircases (the paper's ablation).",
+        *_baselines(report.get("baselines")),
         "",
         *([*kept, ""] if kept else []),
         DEFINITIONS,
     ]
     path.write_text("\n".join(lines) + "\n")
+
+
+def _pace(pace: dict[str, Any] | None) -> list[str]:
+    """The pace table of a conditioned model (report.py's `_pace`), with its heading."""
+    if not pace:
+        return []
+    lines = [
+        "## Pace per locomotion action (TEDi, s = 1, labelled)",
+        "",
+        f"One stream per action (seed 0, {pace['seconds']:g} s, cold start, the checkpoint's "
+        "advice, foot lock on), against the median of the real clips of that action. The "
+        '10-minute streams, minute by minute, are under "Action and style control".',
+        "",
+        "| action | ground speed / real | real (sizes/s) | joint speed / real | real (sizes/s) "
+        "| jerk / real |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for action, a in pace["actions"].items():
+        lines.append(
+            f"| {action} | {a['ground_ratio']:.2f} | {a['real_ground']:.2f} | "
+            f"{a['joints_ratio']:.2f} | {a['real_joints']:.2f} | {a['jerk_ratio']:.2f} |"
+        )
+    return [*lines, ""]
+
+
+def _baselines(baselines: dict[str, Any] | None) -> list[str]:
+    """What the three checkpoints were trained with, and the baselines' commands."""
+    lines = [
+        "Same data, data pipeline and network as the shipped model; only the noise levels",
+        "differ (the TEDi row is the shipped model):",
+        "",
+        "| checkpoint | parameters (M) | steps | batch | p_random | curriculum steps |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for role, b in (baselines or {}).items():
+        lines.append(
+            f"| {role} | {b['parameters_m']} | {b['steps']} | {b['batch_size']} | "
+            f"{b['p_random']} | {b['curriculum_steps']} |"
+        )
+    out = (baselines or {}).get("outpaint", {})
+    stair = (baselines or {}).get("ablation", {})
+    return [
+        *lines,
+        "",
+        "    tedi-train --data ../shared/data/bandai-namco --out runs/eval-outpaint \\",
+        f"        --config {BASELINE_CONFIG} --threads 1 --steps {out.get('steps')} \\",
+        f"        --p-random 1 --curriculum-steps {out.get('curriculum_steps')}",
+        "    tedi-train --data ../shared/data/bandai-namco --out runs/eval-staircase \\",
+        f"        --config {BASELINE_CONFIG} --threads 1 --steps {stair.get('steps')} --p-random 0",
+        "",
+        "The first draws one level per window for every sample (standard DDPM, every frame at the",
+        "same level); the second only ever sees the inference staircases (the paper's ablation).",
+    ]
 
 
 def _advice(report: dict[str, Any]) -> str:

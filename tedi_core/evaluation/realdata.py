@@ -3,8 +3,9 @@
 Per action, the median over real clips of their mean root-relative joint speed (how much the
 body moves, metrics.root_relative_speed) and of their mean root speed over the ground
 (`root_speed`: how fast it travels); per style, that joint-speed median of its walks; and real
-jerk, its 95th percentile and the median peak of windows as long as a label switch's transition
-(switching.py). Speeds are in skeleton sizes per second, jerk in sizes/s^3.
+jerk: its 95th percentile, per action the median of the clips' mean jerk, and the median peak
+of windows as long as a label switch's transition (switching.py). Speeds are in skeleton sizes
+per second, jerk in sizes/s^3.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class RealReference(NamedTuple):
     roots: dict[str, float]  # per action: median of the clips' mean root (ground) speed
     jerk: dict[str, float]  # "p95" and "window_peak_median", sizes/s^3
     walk_styles: dict[str, float]  # per style: the joint-speed median of its walk clips
+    action_jerk: dict[str, float]  # per action: median of the clips' mean jerk, sizes/s^3
 
 
 def real_reference(corpus: Corpus, span: int) -> RealReference:
@@ -46,6 +48,7 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
     per_action_root: dict[str, list[float]] = {}
     walk_styles: dict[str, list[float]] = {}
     jerks: list[Tensor] = []
+    per_action_jerk: dict[str, list[float]] = {}
     peaks: list[float] = []
     for clip, feats in zip(corpus.clips, corpus.features, strict=True):
         if feats.shape[0] < MIN_FRAMES:
@@ -59,6 +62,7 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
         per_action_root.setdefault(action, []).append(float(root_speed(motion).mean()))
         j = jerk(motion).double()
         jerks.append(j)
+        per_action_jerk.setdefault(action, []).append(float(j.mean()))
         peaks += [float(j[i : i + span].max()) for i in range(0, j.numel() - span + 1, span)]
     if not jerks:
         raise ValueError(f"no clip of the corpus has {MIN_FRAMES} frames or more")
@@ -70,6 +74,7 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
             "window_peak_median": statistics.median(peaks),
         },
         walk_styles={st: statistics.median(v) for st, v in walk_styles.items()},
+        action_jerk={a: statistics.median(v) for a, v in per_action_jerk.items()},
     )
 
 

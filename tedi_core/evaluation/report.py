@@ -4,6 +4,9 @@ Methods (one row each): the real held-out files, TEDi at s = 1 and s = 2 with th
 advised temperature, TEDi and its staircase-only ablation with the exact posterior (T = 1), and
 fixed-window diffusion made long by outpainting (outpaint.py). Every generated method runs
 SEEDS streams of MINUTES minutes from one walking primer; the reference is the training files.
+A conditioned TEDi model also gets a pace table: one labelled stream per locomotion action
+(PACE_SECONDS, the checkpoint's advice, s = 1), its root's ground speed and its joints' speed
+against the real clips of that action (speedloss.py).
 The markdown, a JSON of every figure and the PNG plots are written from scratch each run.
 """
 
@@ -27,11 +30,14 @@ from tedi_core.data.features import decode_motion
 from tedi_core.data.motion import Motion
 from tedi_core.data.primer import Primer, primer_from_bvh
 from tedi_core.evaluation import scores
+from tedi_core.evaluation.classifier import LOCOMOTION
 from tedi_core.evaluation.markdown import write_markdown
 from tedi_core.evaluation.metrics import jerk
 from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
 from tedi_core.evaluation.plots import collapse_plot, seam_plot
+from tedi_core.evaluation.realdata import real_reference
 from tedi_core.evaluation.render import filmstrip
+from tedi_core.evaluation.speedloss import speed_rows
 from tedi_core.model.checkpoint import TediModel, load_model
 from tedi_core.sampling.generate import decode_generated, emitted_features, generate_motion
 from tedi_core.sampling.inpainting import Guide, Trajectory
@@ -46,6 +52,7 @@ GUIDE_FILES = (
     "dataset-1_kick_normal_001.bvh",
 )
 GUIDE_AT = 150
+PACE_SECONDS = 60.0  # each locomotion action's labelled stream in the pace table
 
 
 @dataclass(frozen=True)
@@ -132,6 +139,8 @@ def run_report(
         },
         "filmstrips": [f"figures/eval-filmstrip-{m.slug}.png" for m in METHODS],
         "control": _control(tedi, data, primer),
+        "pace": _pace(tedi, data),
+        "baselines": {r: _training(m) for r, m in models.items()},
         "collapse_curves": {  # per 60-frame window, mean of seeds, ratio to the real line
             run.method.name: {
                 name: [round(float(v), 4) for v in curve]
@@ -220,6 +229,41 @@ def _reference_summary(ref: scores.Reference, train: int, held_out: int) -> dict
         "held_out_clips": held_out,
         **ref.lines(),
         "feature_window_frames": ref.window,
+    }
+
+
+def _pace(model: TediModel, data: str) -> dict[str, Any] | None:
+    """Per locomotion action the model knows, one labelled stream (seed 0) as advised: ratios
+    of its ground and joint speed (foot lock on) and jerk to the real clips', and those real
+    medians in sizes/s; None for a model without labels."""
+    actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
+    if not actions:
+        return None
+    real = real_reference(load_corpus(data, fps=model.config.fps, progress=False), 60)
+    frames = round(PACE_SECONDS * model.config.fps)
+    rows = speed_rows(model, "tedi", {"shipped": ""}, actions, [0], frames, real)
+    return {
+        "seconds": PACE_SECONDS,
+        "actions": {
+            r.action: {
+                "ground_ratio": r.root,
+                "joints_ratio": r.joints_locked,
+                "jerk_ratio": r.jerk,
+                "real_ground": round(real.roots[r.action], 3),
+                "real_joints": round(real.medians[r.action], 3),
+            }
+            for r in rows
+        },
+    }
+
+
+def _training(model: TediModel) -> dict[str, Any]:
+    """What a checkpoint was trained with, as the baselines' section states it."""
+    cfg = model.metadata.get("train_config", {})
+    return {
+        "parameters_m": round(model.network.num_parameters() / 1e6, 2),
+        "steps": model.step,
+        **{k: cfg.get(k) for k in ("batch_size", "p_random", "curriculum_steps", "w_speed")},
     }
 
 

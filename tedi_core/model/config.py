@@ -114,6 +114,7 @@ class TrainConfig:
     w_fk: float = 0.1  # weight of the forward-kinematics joint-position loss
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     w_vel: float = 0.0  # weight of the joint-velocity loss (frame-to-frame change, losses.py)
+    w_speed: float = 0.0  # weight of the speed loss (root ground and joint speeds, losses.py)
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
     relabel: float = 0.0  # P(a chained window has its second clip's labels on every frame)
     label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample
@@ -124,6 +125,7 @@ class TrainConfig:
     trim_still: bool = False  # trim the still ends of training clips (tedi_core/data/chaining.py)
     trim_keep: int = 10  # frames of a still end that trimming keeps
     still_weight: float = 1.0  # sampling weight of a still window (a moving one weighs 1)
+    balance: float = 0.0  # windows drawn 1 / (their action's windows) ** balance: 1 evens actions
     stride: int = 4  # frames between training windows cut from a clip
     val_fraction: float = 0.1  # share of files held out for validation (chosen by path hash)
     mirror: bool = True  # random left/right mirroring
@@ -152,6 +154,8 @@ class TrainConfig:
             raise ValueError("still_speed and trim_keep must be at least 0")
         if not 0 < self.still_weight <= 1:
             raise ValueError(f"still_weight must lie in (0, 1], got {self.still_weight}")
+        if not 0.0 <= self.balance <= 1.0:
+            raise ValueError(f"balance must lie in [0, 1], got {self.balance}")
         if self.chain_blend < 0:
             raise ValueError(f"chain_blend must be at least 0, got {self.chain_blend}")
         if self.loss not in ("l1", "l2"):

@@ -82,6 +82,8 @@ CSV_FIELDS = (
     "it_per_s",
     "vel",  # after it_per_s: older run folders keep their columns when resumed
     "val_vel",
+    "speed",
+    "val_speed",
 )
 
 
@@ -210,6 +212,7 @@ class Trainer:
             train_cfg.w_fk,
             train_cfg.w_foot,
             train_cfg.w_vel,
+            train_cfg.w_speed,
         )
         torch.manual_seed(train_cfg.seed)
         self.network = Unet1D(model_cfg.unet).to(device)
@@ -351,21 +354,28 @@ class Trainer:
         keep = torch.stack([~drop_action, ~drop_style], dim=1)[:, :, None]  # (B, 2, 1)
         return torch.where(keep, labels, torch.full_like(labels, NULL))
 
+    def _window_weights(self, index: list[tuple[int, int]]) -> Tensor:
+        """(N,) float64 draw weights of the windows (clip, start): still windows weigh
+        still_weight, and with `balance` every window 1 / (its action's windows) ** balance."""
+        cfg, k = self.cfg, self.model_cfg.window
+        weights = torch.ones(len(index), dtype=torch.float64)
+        if cfg.still_weight < 1:
+            mean = [float(self.train_speeds[c][s : s + k].mean()) for c, s in index]
+            weights[torch.tensor(mean) < cfg.still_speed] = cfg.still_weight
+        if cfg.balance:
+            action = torch.tensor([int(self.train_labels[c][0]) for c, _ in index])
+            counts = torch.bincount(action).double()
+            weights = weights / counts[action] ** cfg.balance
+        return weights
+
     def _batches(self) -> Iterator[tuple[Tensor, Tensor | None]]:
         """Endless augmented, normalised training batches (B, C, K) on the device, with their
         labels (B, 2, K) (None for an unconditioned model)."""
         windows = WindowDataset(self.train_clips, self.model_cfg.window, self.cfg.stride, None)
         data = _Labelled(windows, self.train_labels)
         sampler: Sampler[int]
-        if self.cfg.still_weight < 1:  # i.i.d. draws per process, still windows rarer
-            k = self.model_cfg.window
-            still = (
-                torch.tensor(
-                    [float(self.train_speeds[c][s : s + k].mean()) for c, s in windows.index]
-                )
-                < self.cfg.still_speed
-            )
-            weights = torch.where(still, self.cfg.still_weight, 1.0).double()
+        if self.cfg.still_weight < 1 or self.cfg.balance:  # i.i.d. draws per process
+            weights = self._window_weights(windows.index)
             gen = torch.Generator().manual_seed(self.cfg.seed * 1000 + self.dist.rank)
             sampler = WeightedRandomSampler(
                 weights.tolist(), len(data), replacement=True, generator=gen

@@ -41,6 +41,7 @@ def reference(model: TediModel) -> RealReference:
         roots={"walk": ground, "run": 2 * ground},
         jerk={"p95": 100.0, "window_peak_median": 200.0},
         walk_styles={"happy": 0.25},
+        action_jerk={"walk": 50.0, "run": 80.0},
     )
 
 

@@ -70,3 +70,31 @@ def test_the_velocity_weight_enters_the_total() -> None:
     expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot + 2.0 * terms.vel
     torch.testing.assert_close(terms.total, expected)
     assert float(terms.vel) > 0
+
+
+def test_speed_loss_charges_a_shrunk_step_and_not_a_turned_one() -> None:
+    loss = batch()[0]
+    speedy = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=1.0)
+    _, x0 = batch()
+    layout = FeatureLayout(7)
+    raw = speedy.normalizer.denormalize(x0.transpose(1, 2))
+    shrunk, turned = raw.clone(), raw.clone()
+    shrunk[..., layout.root_xz] *= 0.5  # the same direction, half the ground covered
+    dx, dz = raw[..., 0].clone(), raw[..., 1].clone()
+    turned[..., 0], turned[..., 1] = -dz, dx  # the same pace, walked 90 degrees off
+    terms = [speedy(speedy.normalizer.normalize(f).transpose(1, 2), x0) for f in (shrunk, turned)]
+    assert float(terms[1].recon) > float(terms[0].recon)  # the turn is the larger feature error
+    assert float(terms[0].speed) > 0.05 and float(terms[1].speed) < 1e-4  # pace is all it reads
+
+
+def test_the_speed_weight_enters_the_total_and_is_differentiable_at_rest() -> None:
+    loss, x0 = batch()
+    weighted = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=0.5)
+    raw = loss.normalizer.denormalize(x0.transpose(1, 2))
+    raw[..., FeatureLayout(7).root_xz] = 0.0  # a root at rest: |v| has no gradient at 0 itself
+    pred = loss.normalizer.normalize(raw).transpose(1, 2).clone().requires_grad_()
+    terms = weighted(pred, x0)
+    expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot + 0.5 * terms.speed
+    torch.testing.assert_close(terms.total, expected)
+    terms.total.backward()
+    assert pred.grad is not None and torch.isfinite(pred.grad).all()

@@ -188,3 +188,19 @@ def test_a_conditioned_warm_start_begins_as_the_model_it_starts_from(
     with torch.no_grad():
         with_labels = after.network(x, levels, labels=labels)
         assert not torch.allclose(with_labels, after.network(x, levels))
+
+
+def test_balance_evens_the_draws_of_actions_and_still_windows_stay_rarer(
+    run_setup: tuple[Path, Path], tmp_path: Path
+) -> None:
+    t = trainer(*run_setup, tmp_path / "run", balance=1.0, still_weight=0.5)
+    t.train_labels = [torch.tensor([1, 0]), torch.tensor([2, 0])]  # clip 0 walks, clip 1 runs
+    t.train_speeds = [torch.ones(40), torch.zeros(40)]  # clip 1 stands still throughout
+    index = [(0, 0), (0, 4), (0, 8), (1, 0)]  # three walking windows, one running
+    weights = t._window_weights(index)
+    assert weights[:3].sum() == pytest.approx(1.0)  # one action's windows weigh 1 in all
+    assert weights[3] == pytest.approx(0.5)  # ... times still_weight for a still one
+    t.cfg = TrainConfig(**{**t.cfg.to_dict(), "balance": 0.5, "still_weight": 1.0})
+    assert t._window_weights(index).tolist() == pytest.approx([3**-0.5] * 3 + [1.0])
+    with pytest.raises(ValueError, match="balance"):
+        TrainConfig(balance=1.5)
