@@ -282,6 +282,7 @@ class Trainer:
     def run(self, resume: bool = False) -> None:
         if resume and self.files.last.exists():
             self._load_state()
+            self._trim_log()
         self.files.out.mkdir(parents=True, exist_ok=True)
         trained = self.dist.wrap(self.network)
         batches = self._batches()
@@ -498,6 +499,22 @@ class Trainer:
                     **{k: row[k] for k in row if k in CSV_FIELDS},
                 }
             )
+
+    def _trim_log(self) -> None:
+        """Drop the log rows after the resumed step: a run stopped after its last checkpoint
+        logged steps that are now trained again."""
+        if not (self.dist.is_main and self.files.csv.exists()):
+            return
+        with self.files.csv.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            fields, rows = reader.fieldnames, list(reader)
+        kept = [r for r in rows if int(r["step"]) <= self.step]
+        if len(kept) == len(rows) or fields is None:
+            return
+        with self.files.csv.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fields)
+            writer.writeheader()
+            writer.writerows(kept)
 
     def save(self) -> None:
         if not self.dist.is_main:

@@ -97,6 +97,12 @@ def test_run_logs_checkpoints_and_resumes(run_setup: tuple[Path, Path], tmp_path
     assert rows[1]["val_loss"] and float(rows[1]["val_loss"]) > 0
     model = load_model(out / "model.pt")
     assert model.step == 6 and model.metadata["data_fingerprint"] == resumed.fingerprint
+    with (out / "train.csv").open("a") as fh:  # steps logged after the last checkpoint...
+        fh.write("8,0,0,0.5\n")
+    again = trainer(*run_setup, out, steps=8)
+    again.run(resume=True)  # ... are trained again and logged once
+    with (out / "train.csv").open() as fh:
+        assert [int(r["step"]) for r in csv.DictReader(fh)] == [2, 4, 6, 8]
 
 
 GLOO_ABORT = "terminate called without an active exception"
