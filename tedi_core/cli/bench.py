@@ -194,7 +194,7 @@ def _add_response(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="how fast a stream answers live commands and label switches (frames, jerk, skating)",
         description="Run walk->run, run->walk, walk->stand, stand->walk, a 90-degree turn and a "
         "reversal, by live command and by quick label switch, one stream each per seed, foot "
-        "lock on: frames from the request to half-way and to 90 %% of the new ground speed (or "
+        "lock on: frames from the request to half-way and to 90 % of the new ground speed (or "
         "direction), peak jerk and foot skating over the 2 s after it against the real data, "
         "and the steady speed against the command (tedi_core/evaluation/response.py). Without "
         "--data the real references and the verdict are left out. Exit code 1 when a bar fails.",

@@ -625,9 +625,10 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     if not rows:
         return
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, keys in zip(axes, (("loss", "val_loss"), ("recon", "fk", "foot")), strict=True):
+    terms = ("recon", "fk", "foot", "speed")  # a term not trained (0 throughout) is left out
+    for ax, keys in zip(axes, (("loss", "val_loss"), terms), strict=True):
         for key in keys:
-            pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key)]
+            pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key) and float(r[key])]
             if pts:
                 ax.plot(*zip(*pts, strict=True), label=key, marker="." if "val" in key else None)
         ax.set_yscale("log")

@@ -6,7 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 
+import tedi_core
+from tedi_core.bench.model import count_gflop_per_frame, staircase_conditioning
 from tedi_core.model.checkpoint import CheckpointError, load_model
 from tedi_core.model.gaits import Gaits, gaits_of
 from tests.helpers.checkpoints import save_model
@@ -66,3 +69,17 @@ def test_the_bundled_model_has_a_table_of_walk_run_and_dash() -> None:
     table = gaits_of(load_model().metadata)
     assert table is not None
     assert [name for name, _ in table.gaits] == ["walk", "run", "dash"]
+
+
+def test_the_small_candidate_is_a_labelled_model_under_the_flop_budget() -> None:
+    """tedi_core/models/small.pt (docs/model-card.md): the bundled model's labels, gaits and
+    advice on a network of at most 0.15 GFLOP per pass."""
+    path = Path(tedi_core.__file__).parent / "models" / "small.pt"
+    small, bundled = load_model(path), load_model()
+    assert small.config.vocabulary == bundled.config.vocabulary
+    assert small.advice == bundled.advice
+    table = gaits_of(small.metadata)
+    assert table is not None and [name for name, _ in table.gaits] == ["walk", "run", "dash"]
+    device = torch.device("cpu")
+    cond = staircase_conditioning(small.network, small.config.window, 1, device)
+    assert count_gflop_per_frame(small.network, cond, 1, device) <= 0.15
