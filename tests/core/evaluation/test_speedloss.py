@@ -7,14 +7,15 @@ from collections.abc import Callable
 import pytest
 
 from tedi_core.data.motion import root_relative_speed
-from tedi_core.evaluation.classifier import label_accuracy
+from tedi_core.evaluation.classifier import MotionClassifier, label_accuracy
 from tedi_core.evaluation.markdown import _baselines, _pace
 from tedi_core.evaluation.realdata import RealReference, root_speed
 from tedi_core.evaluation.speedloss import SpeedRow, markdown, speed_rows, summary
 from tedi_core.evaluation.streams import ids, run_streams
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.sampler import RollingSampler
-from tests.core.evaluation.conftest import SureClassifier
+
+SureClassifier = Callable[[TediModel, str], MotionClassifier]  # conftest.sure_classifier
 
 REAL = RealReference(
     medians={"walk": 0.5, "run": 1.0},
