@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tedi_core.evaluation.classifier import LOCOMOTION, cached_classifier
 from tedi_core.evaluation.output import write_json
-from tedi_core.evaluation.realdata import real_speeds
+from tedi_core.evaluation.realdata import RealReference, real_speeds
 from tedi_core.evaluation.speedloss import VARIANTS, as_dicts, markdown, speed_rows, summary
 from tedi_core.evaluation.streams import load_advised
 
@@ -58,6 +58,7 @@ def main() -> int:
     actions = args.actions.split(",")
     classifier = cached_classifier(args.data)
     rows = []
+    reals: dict[tuple[float, int], RealReference] = {}
     for spec in args.checkpoint or ["bundled="]:
         name, sep, path = spec.rpartition("=")
         name = name if sep else Path(path).parent.name or path
@@ -68,7 +69,10 @@ def main() -> int:
         missing = [a for a in actions if a not in model.config.vocabulary.actions]
         if missing:
             cli.error(f"{spec}: the model knows no action {missing}")
-        real = real_speeds(args.data, model.config.fps, model.config.window)
+        key = (model.config.fps, model.config.window)
+        if key not in reals:  # models at one fps and window share the real clips' figures
+            reals[key] = real_speeds(args.data, *key)
+        real = reals[key]
         frames = round(args.seconds * model.config.fps)
         rows += speed_rows(
             model, name, variants, actions, seeds, frames, real, args.frames_per_step, classifier

@@ -307,14 +307,7 @@ def _record(client: Client, args: argparse.Namespace) -> int:
     count = round(args.seconds * skeleton.fps)
     if count < 1:
         raise InputError(f"--seconds {args.seconds} is less than one frame")
-    session = client.create_session(
-        seed=args.seed,
-        frames_per_step=args.frames_per_step,
-        primer=steering.primer,
-        action=args.action,
-        style=args.style,
-        guidance=args.guidance,
-    )
+    session = _new_session(client, args, steering.primer)
     frames: list[Frame] = []
     try:
         _steer(session, steering, args.quiet)
@@ -423,18 +416,25 @@ class Meter:
         return figures
 
 
+def _new_session(client: Client, args: argparse.Namespace, primer: Clip | None = None) -> Session:
+    """A session made from the options --seed, --frames-per-step, --action, --style and
+    --guidance (and a primer)."""
+    return client.create_session(
+        seed=args.seed,
+        frames_per_step=args.frames_per_step,
+        primer=primer,
+        action=args.action,
+        style=args.style,
+        guidance=args.guidance,
+    )
+
+
 def _session_of(client: Client, args: argparse.Namespace, doing: str) -> tuple[Session, bool]:
     """The session --session and --token name, or a new one from the options (said on
     stderr, as `doing --session ID --token=T`); and whether it was created here."""
     if args.session is not None:
         return client.session(args.session, args.token), False
-    session = client.create_session(
-        seed=args.seed,
-        frames_per_step=args.frames_per_step,
-        action=args.action,
-        style=args.style,
-        guidance=args.guidance,
-    )
+    session = _new_session(client, args)
     print(f"{doing} --session {session.id} --token={session.token}", file=sys.stderr)
     return session, True
 

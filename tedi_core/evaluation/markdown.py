@@ -202,6 +202,7 @@ def _pace(pace: dict[str, Any] | None) -> list[str]:
 
 def _baselines(baselines: dict[str, Any] | None) -> list[str]:
     """What the three checkpoints were trained with, and the baselines' commands."""
+    baselines = baselines or {}
     lines = [
         "Same data, data pipeline and network as the shipped model; only the noise levels",
         "differ (the TEDi row is the shipped model):",
@@ -209,13 +210,12 @@ def _baselines(baselines: dict[str, Any] | None) -> list[str]:
         "| checkpoint | parameters (M) | steps | batch | p_random | curriculum steps |",
         "|---|---:|---:|---:|---:|---:|",
     ]
-    for role, b in (baselines or {}).items():
+    for role, b in baselines.items():
         lines.append(
             f"| {role} | {b['parameters_m']} | {b['steps']} | {b['batch_size']} | "
             f"{b['p_random']} | {b['curriculum_steps']} |"
         )
-    out = (baselines or {}).get("outpaint", {})
-    stair = (baselines or {}).get("ablation", {})
+    out, stair = baselines.get("outpaint", {}), baselines.get("ablation", {})
     return [
         *lines,
         "",

@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from tedi_core.data.bvh import read_bvh
-from tedi_core.data.dataset import load_corpus
+from tedi_core.data.dataset import Corpus, load_corpus
 from tedi_core.data.features import decode_motion
 from tedi_core.data.motion import Motion
 from tedi_core.data.primer import Primer, primer_from_bvh
@@ -93,7 +93,8 @@ def run_report(
     models = {role: load_model(path) for role, path in checkpoints.items()}
     tedi = models["tedi"]
     fps, k = tedi.config.fps, tedi.config.window
-    train, held_out = _real_motions(data, fps)
+    corpus = load_corpus(data, fps=fps, progress=False)
+    train, held_out = _real_motions(corpus)
     ref = scores.Reference.build(train)
     log.info(
         "reference: %d training clips, %d held out (%.0f s)",
@@ -139,7 +140,7 @@ def run_report(
         },
         "filmstrips": [f"figures/eval-filmstrip-{m.slug}.png" for m in METHODS],
         "control": _control(tedi, data, primer),
-        "pace": _pace(tedi, data),
+        "pace": _pace(tedi, corpus),
         "baselines": {r: _training(m) for r, m in models.items()},
         "collapse_curves": {  # per 60-frame window, mean of seeds, ratio to the real line
             run.method.name: {
@@ -158,10 +159,9 @@ def run_report(
     return report
 
 
-def _real_motions(data: str, fps: float) -> tuple[list[Motion], list[Motion]]:
-    corpus = load_corpus(data, fps=fps, progress=False)
+def _real_motions(corpus: Corpus) -> tuple[list[Motion], list[Motion]]:
     train, val = corpus.split()
-    decode = [decode_motion(f.double(), corpus.skeleton, fps) for f in corpus.features]
+    decode = [decode_motion(f.double(), corpus.skeleton, corpus.fps) for f in corpus.features]
     return [decode[i] for i in train], [decode[i] for i in val]
 
 
@@ -232,14 +232,14 @@ def _reference_summary(ref: scores.Reference, train: int, held_out: int) -> dict
     }
 
 
-def _pace(model: TediModel, data: str) -> dict[str, Any] | None:
+def _pace(model: TediModel, corpus: Corpus) -> dict[str, Any] | None:
     """Per locomotion action the model knows, one labelled stream (seed 0) as advised: ratios
     of its ground and joint speed (foot lock on) and jerk to the real clips', and those real
     medians in sizes/s; None for a model without labels."""
     actions = [a for a in LOCOMOTION if a in model.config.vocabulary.actions]
     if not actions:
         return None
-    real = real_reference(load_corpus(data, fps=model.config.fps, progress=False), 60)
+    real = real_reference(corpus, 60)  # the span sets jerk windows, which the table does not use
     frames = round(PACE_SECONDS * model.config.fps)
     rows = speed_rows(model, "tedi", {"shipped": ""}, actions, [0], frames, real)
     return {

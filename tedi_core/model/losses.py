@@ -75,9 +75,10 @@ class TediLoss:
             with torch.no_grad():
                 q = joint_positions(true_f, self.skeleton, root_centred=True) / size
             fk = self._distance(p, q).mean()
-            vel = self._distance(p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]).mean()
+            dp, dq = p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]  # (B, K-1, J, 3) per frame
+            vel = self._distance(dp, dq).mean()
             if self.w_speed:
-                speed = self._speed(p, pred_f, q, true_f, size)
+                speed = self._speed(dp, pred_f, dq, true_f, size)
         foot = torch.zeros((), device=pred.device)
         if self.w_foot:
             foot = self._foot(p, pred_f, true_f, size)
@@ -93,13 +94,14 @@ class TediLoss:
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         return (a - b).abs() if self.kind == "l1" else (a - b).square()
 
-    def _speed(self, p: Tensor, pred_f: Tensor, q: Tensor, true_f: Tensor, size: float) -> Tensor:
-        """Mean |speed error| over the root's ground speed and the root-centred joint speeds."""
+    def _speed(self, dp: Tensor, pred_f: Tensor, dq: Tensor, true_f: Tensor, size: float) -> Tensor:
+        """Mean |speed error| over the root's ground speed and the root-centred joint speeds
+        (dp, dq: the joints' frame-to-frame steps, in sizes)."""
         xz = FeatureLayout(self.skeleton.num_joints).root_xz
         ground_p = _norm(pred_f[..., xz]) * (self.fps / size)  # (B, K), the root's displacement
         ground_q = _norm(true_f[..., xz]) * (self.fps / size)
-        joints_p = _norm(p[:, 1:] - p[:, :-1]) * self.fps  # (B, K-1, J)
-        joints_q = _norm(q[:, 1:] - q[:, :-1]) * self.fps
+        joints_p = _norm(dp) * self.fps  # (B, K-1, J)
+        joints_q = _norm(dq) * self.fps
         ground = self._distance(ground_p, ground_q).mean()
         return (ground + self._distance(joints_p, joints_q).mean()) / 2
 
