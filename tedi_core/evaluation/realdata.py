@@ -1,8 +1,9 @@
-"""What labelled streams are read against, from the real clips: their pace and their jerk.
+"""What labelled streams are read against, from the real clips: their pace, turns and jerk.
 
 Per action, the median over real clips of their mean root-relative joint speed (how much the
-body moves, metrics.root_relative_speed) and of their mean root speed over the ground
-(`root_speed`: how fast it travels); per style, that joint-speed median of its walks; and real
+body moves, metrics.root_relative_speed), of their mean root speed over the ground
+(`root_speed`: how fast it travels) and of their mean turn of the path (`path_turn`: how much
+it wanders off its line); per style, that joint-speed median of its walks; and real
 jerk: its 95th percentile, per action the median of the clips' mean jerk, and the median peak
 of windows as long as a label switch's transition (switching.py). Speeds are in skeleton sizes
 per second, jerk in sizes/s^3.
@@ -23,12 +24,32 @@ from tedi_core.data.motion import Motion, root_relative_speed
 from tedi_core.evaluation.metrics import jerk
 
 MIN_FRAMES = 60  # shorter clips are left out (as the collapse reference does)
+TURN_SECONDS = 1.0  # path_turn compares the directions of successive 1 s displacements
+TURN_MIN_STEP = 0.1  # sizes: a shorter 1 s displacement has no direction worth reading
 
 
 def root_speed(motion: Motion) -> Tensor:
     """(N - 1,) horizontal speed of the root, sizes/s."""
     xz = motion.root_positions[:, [0, 2]].double()
     return (xz[1:] - xz[:-1]).norm(dim=1) * motion.fps / motion.skeleton.size()
+
+
+def path_turn(motion: Motion, seconds: float = TURN_SECONDS) -> Tensor:
+    """(M,) how far the root's path turns, degrees per second: the angle between each
+    `seconds`-long ground displacement and the next, over `seconds`. Displacements shorter than
+    TURN_MIN_STEP sizes (standing, turning on the spot) have no direction and are left out, with
+    the turns on either side of them; empty for a clip shorter than two displacements.
+
+    A walk that keeps its line turns a few degrees a second; a heading that sways from step to
+    step makes the path zigzag, and the figure shows it where the ground speed does not."""
+    span = max(1, round(seconds * motion.fps))
+    xz = motion.root_positions[::span, [0, 2]].double()
+    step = xz[1:] - xz[:-1]  # (M + 1, 2), one per `seconds`
+    moving = step.norm(dim=1) >= TURN_MIN_STEP * motion.skeleton.size()
+    angle = torch.atan2(step[:, 1], step[:, 0])
+    turn = torch.remainder(angle[1:] - angle[:-1] + torch.pi, 2 * torch.pi) - torch.pi
+    keep = moving[1:] & moving[:-1]
+    return turn[keep].abs().rad2deg() / (span / motion.fps)
 
 
 class RealReference(NamedTuple):
@@ -39,6 +60,7 @@ class RealReference(NamedTuple):
     jerk: dict[str, float]  # "p95" and "window_peak_median", sizes/s^3
     walk_styles: dict[str, float]  # per style: the joint-speed median of its walk clips
     action_jerk: dict[str, float]  # per action: median of the clips' mean jerk, sizes/s^3
+    turns: dict[str, float]  # per action: median of the clips' mean path_turn, degrees/s
 
 
 def real_reference(corpus: Corpus, span: int) -> RealReference:
@@ -50,6 +72,7 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
     jerks: list[Tensor] = []
     per_action_jerk: dict[str, list[float]] = {}
     peaks: list[float] = []
+    per_action_turn: dict[str, list[float]] = {}
     for clip, feats in zip(corpus.clips, corpus.features, strict=True):
         if feats.shape[0] < MIN_FRAMES:
             continue
@@ -60,6 +83,9 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
         if action == "walk":
             walk_styles.setdefault(clip.labels.get(STYLE_KEY, ""), []).append(speed)
         per_action_root.setdefault(action, []).append(float(root_speed(motion).mean()))
+        turn = path_turn(motion)
+        if turn.numel():
+            per_action_turn.setdefault(action, []).append(float(turn.mean()))
         j = jerk(motion).double()
         jerks.append(j)
         per_action_jerk.setdefault(action, []).append(float(j.mean()))
@@ -75,6 +101,7 @@ def real_reference(corpus: Corpus, span: int) -> RealReference:
         },
         walk_styles={st: statistics.median(v) for st, v in walk_styles.items()},
         action_jerk={a: statistics.median(v) for a, v in per_action_jerk.items()},
+        turns={a: statistics.median(v) for a, v in per_action_turn.items()},
     )
 
 

@@ -263,7 +263,10 @@ def _training(model: TediModel) -> dict[str, Any]:
     return {
         "parameters_m": round(model.network.num_parameters() / 1e6, 2),
         "steps": model.step,
-        **{k: cfg.get(k) for k in ("batch_size", "p_random", "curriculum_steps", "w_speed")},
+        **{
+            k: cfg.get(k)
+            for k in ("batch_size", "p_random", "curriculum_steps", "w_speed", "w_turn")
+        },
     }
 
 

@@ -11,6 +11,9 @@ difference between two variants is what their settings do to those streams. Per 
   without and with the foot lock;
 - jerk: the mean jerk without the lock over the median of the real clips' mean jerk of the
   action (the raw network's figure, when the variant turns smoothing and guidance off);
+- turn: the mean turn of the root's path (realdata.path_turn) over the real median of the
+  action: a walk whose heading sways zigzags, and reads far above 1 here (None for a stream
+  too short to turn, or an action whose real clips never travel);
 - accuracy: with a motion classifier, the share of its windows of the locked stream that it
   calls the requested action (None without one, or for a stream shorter than its window).
 
@@ -30,7 +33,7 @@ from tqdm import tqdm
 from tedi_core.data.motion import Motion, root_relative_speed
 from tedi_core.evaluation.classifier import MotionClassifier, label_accuracy
 from tedi_core.evaluation.metrics import jerk
-from tedi_core.evaluation.realdata import RealReference, root_speed
+from tedi_core.evaluation.realdata import RealReference, path_turn, root_speed
 from tedi_core.evaluation.streams import ids, with_advice
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.footlock import FootLockConfig
@@ -46,7 +49,7 @@ VARIANTS = {
     "guidance 1": "guidance=1",
     "raw network": "temperature=1,smoothing=0,guidance=1",
 }
-FIGURES = ("root", "joints", "joints_locked", "jerk", "accuracy")
+FIGURES = ("root", "joints", "joints_locked", "jerk", "turn", "accuracy")
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,7 @@ class SpeedRow:
     joints: float
     joints_locked: float
     jerk: float
+    turn: float | None = None
     accuracy: float | None = None
 
 
@@ -107,6 +111,8 @@ def _row(
     real: RealReference,
 ) -> SpeedRow:
     joints = real.medians[action]
+    turns, real_turn = path_turn(raw), real.turns.get(action)
+    turn = float(turns.mean()) / real_turn if turns.numel() and real_turn else None
     return SpeedRow(
         model=name,
         variant=variant,
@@ -116,6 +122,7 @@ def _row(
         joints=round(float(root_relative_speed(raw).double().mean()) / joints, 3),
         joints_locked=round(float(root_relative_speed(locked).double().mean()) / joints, 3),
         jerk=round(float(jerk(raw).double().mean()) / real.action_jerk[action], 3),
+        turn=None if turn is None else round(turn, 3),
     )
 
 
@@ -156,8 +163,9 @@ def _cell(value: float | None) -> str:
 def markdown(groups: Sequence[dict[str, Any]]) -> str:
     """The summary as two tables: the spread over actions per variant, then each action as
     shipped."""
-    head = "| root | joints | joints, foot lock | jerk | action accuracy |"
-    lines = [f"| model | variant {head}", "|---|---|---|---|---|---|---|"]
+    head = "| root | joints | joints, foot lock | jerk | path turn | action accuracy |"
+    rule = "|---|---|---|---|---|---|---|---|"
+    lines = [f"| model | variant {head}", rule]
     for g in groups:
         cells = [
             f"{_cell(g[f]['min'])}-{_cell(g[f]['max'])} ({_cell(g[f]['mean'])})"
@@ -166,7 +174,7 @@ def markdown(groups: Sequence[dict[str, Any]]) -> str:
             for f in FIGURES
         ]
         lines.append(f"| {g['model']} | {g['variant']} | " + " | ".join(cells) + " |")
-    lines += ["", f"| model | action {head}", "|---|---|---|---|---|---|---|"]
+    lines += ["", f"| model | action {head}", rule]
     for g in groups:
         if g["variant"] != "shipped":
             continue

@@ -115,6 +115,7 @@ class TrainConfig:
     w_foot: float = 0.1  # weight of the foot-contact (planted feet do not slide) loss
     w_vel: float = 0.0  # weight of the joint-velocity loss (frame-to-frame change, losses.py)
     w_speed: float = 0.0  # weight of the speed loss (root ground and joint speeds, losses.py)
+    w_turn: float = 0.0  # weight of the turn-rate loss (how fast the heading turns, losses.py)
     chain: float = 0.0  # probability that a window runs from one clip's end into another's start
     relabel: float = 0.0  # P(a chained window has its second clip's labels on every frame)
     label_dropout: float = 0.1  # conditioned: P(no labels), P(no action), P(no style) per sample

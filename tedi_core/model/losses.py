@@ -1,5 +1,5 @@
 """The training losses of TEDi (Sec. 3.2): x0 reconstruction, joint positions, planted feet;
-and ours, joint velocity and speed.
+and ours, joint velocity, speed and turn rate.
 
 All compare the network's x0 prediction with the clean window. The velocity term compares the
 frame-to-frame change of the root-centred joint positions: an error that is independent from
@@ -9,9 +9,20 @@ in skeleton sizes (Skeleton.size(), about a leg), so the weights do not depend o
 the data.
 
 The speed term compares only how fast things move, not where to: the root's ground speed and
-every joint's root-centred speed, per frame, in sizes per second. An estimate unsure of the
-direction of a step (which foot, how far the heading turns) minimises the other terms by
-shrinking the step; this one charges the shrinking itself, so the estimate keeps the data's pace.
+every joint's speed in the body's own frame (root-centred and turned with the body's heading),
+per frame, in sizes per second. An estimate unsure of the direction of a step (which foot, how
+far the heading turns) minimises the other terms by shrinking the step; this one charges the
+shrinking itself, so the estimate keeps the data's pace. The joints are read in the body's frame
+so that turning the whole body is not joint motion: read root-centred in world axes, a body that
+sways its heading to and fro would earn joint speed without moving a limb.
+
+The turn term compares how fast the body's heading turns, per frame, in radians per second: the
+heading is the root's world x axis on the ground (as in rootframe.py). Nothing else asks the
+estimate's heading to turn at the data's rate: the reconstruction reads each frame's rotation on
+its own, so an estimate can sway from frame to frame at little cost, and a walk that sways its
+heading wanders off its line. Each frame step is weighed by how clean its frames' inputs are
+(1 - level / T, when the trainer gives the levels): an estimate from nearly pure noise cannot know
+the turn, and charging its sway at full weight would pull every estimate towards no turn at all.
 """
 
 from __future__ import annotations
@@ -21,9 +32,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from tedi_core.data.features import FeatureLayout, joint_positions
+from tedi_core.data.features import FeatureLayout, decode
 from tedi_core.data.normalizer import Normalizer
-from tedi_core.data.skeleton import Skeleton
+from tedi_core.data.skeleton import Skeleton, forward_kinematics
 from tedi_core.model.config import LossKind
 
 CONTACT_SHARPNESS = 12.0  # s(x) = 1 / (1 + exp(-12 (x - 0.5))): the paper's gate on contacts
@@ -36,16 +47,17 @@ class LossTerms:
     fk: Tensor  # () root-centred joint positions, in skeleton sizes
     foot: Tensor  # () foot speed where the true contact label says planted, sizes per second
     vel: Tensor  # () frame-to-frame change of root-centred joint positions, sizes per frame
-    speed: Tensor  # () root ground speed and root-centred joint speeds, sizes per second
+    speed: Tensor  # () root ground speed and joint speeds in the body's frame, sizes per second
+    turn: Tensor  # () turn rate of the body's heading, radians per second
 
     def detach(self) -> LossTerms:
         return LossTerms(*(t.detach() for t in self._terms()))
 
     def _terms(self) -> tuple[Tensor, ...]:
-        return (self.total, self.recon, self.fk, self.foot, self.vel, self.speed)
+        return (self.total, self.recon, self.fk, self.foot, self.vel, self.speed, self.turn)
 
     def as_floats(self) -> dict[str, float]:
-        keys = ("total", "recon", "fk", "foot", "vel", "speed")
+        keys = ("total", "recon", "fk", "foot", "vel", "speed", "turn")
         return {k: float(getattr(self, k).detach()) for k in keys}
 
 
@@ -60,26 +72,28 @@ class TediLoss:
     w_foot: float = 0.1
     w_vel: float = 0.0
     w_speed: float = 0.0
+    w_turn: float = 0.0
 
-    def __call__(self, pred: Tensor, target: Tensor) -> LossTerms:
-        """pred, target: (B, C, K) normalised x0."""
+    def __call__(self, pred: Tensor, target: Tensor, clean: Tensor | None = None) -> LossTerms:
+        """pred, target: (B, C, K) normalised x0; clean: (B, K) in [0, 1], how clean each
+        frame's input was (1 - level / T), what the turn term weighs frame steps by (None: 1)."""
         recon = self._distance(pred, target).mean()
         pred_f = self.normalizer.denormalize(pred.transpose(1, 2))  # (B, K, C)
         true_f = self.normalizer.denormalize(target.transpose(1, 2))
         size = self.skeleton.size()
-        p = joint_positions(pred_f, self.skeleton, root_centred=True) / size  # (B, K, J, 3)
-        fk = torch.zeros((), device=pred.device)
-        vel = torch.zeros((), device=pred.device)
-        speed = torch.zeros((), device=pred.device)
-        if self.w_fk or self.w_vel or self.w_speed:
+        p, ph = self._body(pred_f)  # (B, K, J, 3) root-centred in sizes, (B, K, 2) heading
+        zero = torch.zeros((), device=pred.device)
+        fk, vel, speed, turn = zero, zero, zero, zero
+        if self.w_fk or self.w_vel or self.w_speed or self.w_turn:
             with torch.no_grad():
-                q = joint_positions(true_f, self.skeleton, root_centred=True) / size
+                q, qh = self._body(true_f)
             fk = self._distance(p, q).mean()
-            dp, dq = p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]  # (B, K-1, J, 3) per frame
-            vel = self._distance(dp, dq).mean()
+            vel = self._distance(p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]).mean()
             if self.w_speed:
-                speed = self._speed(dp, pred_f, dq, true_f, size)
-        foot = torch.zeros((), device=pred.device)
+                speed = self._speed(pred_f, p, ph, true_f, q, qh, size)
+            if self.w_turn:
+                turn = self._turn(ph, qh, clean)
+        foot = zero
         if self.w_foot:
             foot = self._foot(p, pred_f, true_f, size)
         total = (
@@ -88,20 +102,51 @@ class TediLoss:
             + self.w_foot * foot
             + self.w_vel * vel
             + self.w_speed * speed
+            + self.w_turn * turn
         )
-        return LossTerms(total, recon, fk, foot, vel, speed)
+        return LossTerms(total, recon, fk, foot, vel, speed, turn)
+
+    def _turn(self, ph: Tensor, qh: Tensor, clean: Tensor | None) -> Tensor:
+        """Mean |turn-rate error| in radians per second, frame steps weighed by `clean`."""
+        error = self._distance(_turn_rate(ph), _turn_rate(qh)) * self.fps  # (B, K-1)
+        if clean is None:
+            return error.mean()
+        weight = (clean[:, 1:] + clean[:, :-1]).to(error) / 2
+        return (weight * error).mean()
+
+    def _body(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, K, C) features -> root-centred joint positions (B, K, J, 3) in sizes (the
+        root's height kept) and the unit heading (B, K, 2) of the root on the ground (x, z)."""
+        rotations, root = decode(features, self.skeleton)
+        centred = torch.cat(
+            [torch.zeros_like(root[..., :1]), root[..., 1:2], torch.zeros_like(root[..., :1])], -1
+        )
+        world, positions = forward_kinematics(self.skeleton, rotations, centred)
+        axis = world[..., self.skeleton.root, [0, 2], 0]  # the root's x column on the ground
+        heading = axis / (axis.square().sum(-1, keepdim=True) + 1e-8).sqrt()
+        return positions / self.skeleton.size(), heading
 
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         return (a - b).abs() if self.kind == "l1" else (a - b).square()
 
-    def _speed(self, dp: Tensor, pred_f: Tensor, dq: Tensor, true_f: Tensor, size: float) -> Tensor:
-        """Mean |speed error| over the root's ground speed and the root-centred joint speeds
-        (dp, dq: the joints' frame-to-frame steps, in sizes)."""
+    def _speed(
+        self,
+        pred_f: Tensor,
+        p: Tensor,
+        ph: Tensor,
+        true_f: Tensor,
+        q: Tensor,
+        qh: Tensor,
+        size: float,
+    ) -> Tensor:
+        """Mean |speed error| over the root's ground speed and the joints' speeds in the body's
+        frame (p, q: root-centred positions in sizes; ph, qh: their headings)."""
         xz = FeatureLayout(self.skeleton.num_joints).root_xz
         ground_p = _norm(pred_f[..., xz]) * (self.fps / size)  # (B, K), the root's displacement
         ground_q = _norm(true_f[..., xz]) * (self.fps / size)
-        joints_p = _norm(dp) * self.fps  # (B, K-1, J)
-        joints_q = _norm(dq) * self.fps
+        lp, lq = _in_heading(p, ph), _in_heading(q, qh)
+        joints_p = _norm(lp[:, 1:] - lp[:, :-1]) * self.fps  # (B, K-1, J)
+        joints_q = _norm(lq[:, 1:] - lq[:, :-1]) * self.fps
         ground = self._distance(ground_p, ground_q).mean()
         return (ground + self._distance(joints_p, joints_q).mean()) / 2
 
@@ -122,3 +167,19 @@ class TediLoss:
 def _norm(v: Tensor) -> Tensor:
     """Euclidean norm over the last axis, with a gradient that stays finite at 0."""
     return (v.square().sum(-1) + 1e-12).sqrt()
+
+
+def _in_heading(positions: Tensor, heading: Tensor) -> Tensor:
+    """Root-centred positions (B, K, J, 3) turned into the frame of their heading (B, K, 2):
+    x along the heading, z across it, y kept."""
+    hx, hz = heading[..., None, 0], heading[..., None, 1]  # (B, K, 1)
+    x, y, z = positions.unbind(-1)
+    return torch.stack([x * hx + z * hz, y, z * hx - x * hz], dim=-1)
+
+
+def _turn_rate(heading: Tensor) -> Tensor:
+    """(B, K, 2) unit headings -> (B, K-1) signed turn from each frame to the next, radians."""
+    a, b = heading[:, :-1], heading[:, 1:]
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = (a * b).sum(-1)
+    return torch.atan2(cross, dot + 1e-12)

@@ -84,6 +84,8 @@ CSV_FIELDS = (
     "val_vel",
     "speed",
     "val_speed",
+    "turn",
+    "val_turn",
 )
 
 
@@ -213,6 +215,7 @@ class Trainer:
             train_cfg.w_foot,
             train_cfg.w_vel,
             train_cfg.w_speed,
+            train_cfg.w_turn,
         )
         torch.manual_seed(train_cfg.seed)
         self.network = Unet1D(model_cfg.unet).to(device)
@@ -241,6 +244,10 @@ class Trainer:
         return Denoiser(
             network, self.schedule, self.target, self.model_cfg.skip_power, heading=heading
         )
+
+    def _clean(self, levels: Tensor) -> Tensor:
+        """(B, K) levels -> how clean each frame's input is, 1 - level / T (the turn loss)."""
+        return 1.0 - levels.float() / self.model_cfg.unet.num_levels
 
     def _warm_start(self, init: dict[str, Any]) -> None:
         """Weights of a trained model of the same network; only label tables may be new."""
@@ -337,7 +344,7 @@ class Trainer:
         denoiser = self._denoiser(trained)
         if labels is not None:
             labels = self._drop_labels(labels).to(self.device)
-        terms = self.loss(denoiser(x_t, levels, labels=labels), x0)
+        terms = self.loss(denoiser(x_t, levels, labels=labels), x0, self._clean(levels))
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(self.network.parameters(), cfg.grad_clip)
@@ -475,7 +482,9 @@ class Trainer:
             ).to(self.device)
             noise = torch.randn(x0.shape, generator=gen).to(self.device)
             x_t = self.schedule.q_sample(x0, levels, noise)
-            terms = self.loss(self._denoiser(network)(x_t, levels, labels=labels), x0)
+            terms = self.loss(
+                self._denoiser(network)(x_t, levels, labels=labels), x0, self._clean(levels)
+            )
             for k, v in terms.as_floats().items():
                 totals[k] = totals.get(k, 0.0) + v * len(chunk) / count
         return {("val_loss" if k == "total" else f"val_{k}"): v for k, v in totals.items()}
@@ -625,7 +634,7 @@ def plot_losses(csv_path: Path, png_path: Path) -> None:
     if not rows:
         return
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    terms = ("recon", "fk", "foot", "speed")  # a term not trained (0 throughout) is left out
+    terms = ("recon", "fk", "foot", "speed", "turn")  # one never trained (0 throughout): left out
     for ax, keys in zip(axes, (("loss", "val_loss"), terms), strict=True):
         for key in keys:
             pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key) and float(r[key])]

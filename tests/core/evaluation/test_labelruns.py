@@ -42,6 +42,7 @@ def reference(model: TediModel) -> RealReference:
         jerk={"p95": 100.0, "window_peak_median": 200.0},
         walk_styles={"happy": 0.25},
         action_jerk={"walk": 50.0, "run": 80.0},
+        turns={"walk": 2.0, "run": 1.0},
     )
 
 

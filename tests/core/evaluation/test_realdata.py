@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tedi_core.data.motion import Motion, root_relative_speed
-from tedi_core.evaluation.realdata import MIN_FRAMES, real_reference, root_speed
+from tedi_core.evaluation.realdata import MIN_FRAMES, path_turn, real_reference, root_speed
 from tests.helpers.synthetic import memory_corpus, synthetic_clip
 
 FPS = 30.0
@@ -32,6 +32,27 @@ def test_root_speed_of_a_straight_walk_is_its_speed_in_sizes_per_second() -> Non
     torch.testing.assert_close(speed, torch.full_like(speed, 120.0 / size))
 
 
+def circling(degrees_per_second: float, frames: int = 150, radius: float = 200.0) -> Motion:
+    """synthetic_clip's joints on a root that goes round a circle of `radius` cm."""
+    clip = synthetic_clip(frames, FPS, 0)
+    a = torch.arange(frames, dtype=torch.float64) / FPS * math.radians(degrees_per_second)
+    root = torch.stack([radius * a.cos(), torch.full_like(a, 90.0), radius * a.sin()], dim=-1)
+    return Motion(clip.skeleton, clip.rotations, root, FPS)
+
+
+def test_path_turn_reads_a_straight_line_as_no_turn_and_a_circle_as_its_rate() -> None:
+    straight = path_turn(travelling(speed=120.0, frames=150))
+    assert straight.shape == (3,) and float(straight.abs().max()) < 1e-6  # 5 s: 4 steps, 3 turns
+    expected = torch.full((3,), 30.0, dtype=torch.float64)
+    torch.testing.assert_close(path_turn(circling(30.0)), expected)
+    zigzag = travelling(speed=120.0, frames=150)
+    zigzag.root_positions[30::60, 0] += 60.0  # every other second's end thrown sideways
+    assert float(path_turn(zigzag).min()) > 20.0  # the path now turns every second
+    # standing still (or turning on the spot) has no path to turn: nothing is read
+    assert path_turn(travelling(speed=0.0, frames=150)).numel() == 0
+    assert path_turn(travelling(speed=120.0, frames=40)).numel() == 0  # one 1 s step only
+
+
 def test_the_reference_holds_per_action_medians_of_root_and_joint_speed() -> None:
     walks = [travelling(v, seed=i) for i, v in enumerate((30.0, 90.0, 60.0))]
     clips = [
@@ -48,6 +69,7 @@ def test_the_reference_holds_per_action_medians_of_root_and_joint_speed() -> Non
     assert ref.medians["walk"] == pytest.approx(joint[1], rel=1e-4)
     assert ref.medians["run"] == pytest.approx(0.0, abs=1e-6)  # a held pose, however fast
     assert ref.walk_styles == {"tired": ref.medians["walk"]}
+    assert ref.turns["walk"] == pytest.approx(0.0, abs=1e-6)  # straight lines
 
 
 def test_the_reference_jerk_of_held_poses_is_zero_and_of_moving_ones_positive() -> None:

@@ -4,6 +4,7 @@ import torch
 
 from tedi_core.data.features import FeatureLayout, encode
 from tedi_core.data.normalizer import Normalizer
+from tedi_core.data.rotations import matrix_to_6d, rotation_about_y, sixd_to_matrix
 from tedi_core.model.losses import TediLoss
 from tests.helpers.synthetic import synthetic_clip
 
@@ -98,3 +99,50 @@ def test_the_speed_weight_enters_the_total_and_is_differentiable_at_rest() -> No
     torch.testing.assert_close(terms.total, expected)
     terms.total.backward()
     assert pred.grad is not None and torch.isfinite(pred.grad).all()
+
+
+def _yawed(loss: TediLoss, x0: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+    """x0 with the whole body turned about the vertical by `angles` (K,) radians per frame, the
+    root's path left as it is."""
+    raw = loss.normalizer.denormalize(x0.transpose(1, 2))
+    root = FeatureLayout(7).joint(0)
+    turned = rotation_about_y(angles.double()).float() @ sixd_to_matrix(raw[..., root])
+    raw[..., root] = matrix_to_6d(turned)
+    return loss.normalizer.normalize(raw).transpose(1, 2)
+
+
+def test_turn_loss_charges_a_swaying_heading_and_the_speed_loss_does_not() -> None:
+    loss, x0 = batch()
+    both = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=1.0, w_turn=1.0)
+    turned = both(_yawed(both, x0, torch.full((32,), 0.7)), x0)  # faces 40 degrees off
+    sway = 0.3 * torch.tensor([1.0, -1.0]).repeat(16)  # 17 degrees left, right, left, ...
+    swaying = both(_yawed(both, x0, sway), x0)
+    assert float(turned.fk) > 1e-3 and float(swaying.fk) > 1e-3  # both are off the pose
+    assert float(turned.turn) < 1e-4  # a steady heading turns at the data's rate
+    assert float(swaying.turn) > 10.0  # 0.6 rad a frame, 18 rad/s
+    # in the body's own frame the limbs move as in the data: swaying earns no joint speed
+    assert float(swaying.speed) < 1e-3 and float(turned.speed) < 1e-3
+
+
+def test_the_turn_weight_enters_the_total_and_is_differentiable() -> None:
+    loss, x0 = batch()
+    weighted = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_turn=0.5)
+    pred = _yawed(weighted, x0, 0.1 * torch.randn(32)).detach().requires_grad_()
+    terms = weighted(pred, x0)
+    expected = 0.8 * terms.recon + 0.1 * terms.fk + 0.1 * terms.foot + 0.5 * terms.turn
+    torch.testing.assert_close(terms.total, expected)
+    terms.total.backward()
+    assert float(terms.turn.detach()) > 0
+    assert pred.grad is not None and torch.isfinite(pred.grad).all()
+
+
+def test_the_turn_term_weighs_each_frame_step_by_how_clean_its_inputs_were() -> None:
+    loss, x0 = batch()
+    turny = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_turn=1.0)
+    pred = _yawed(turny, x0, 0.3 * torch.tensor([1.0, -1.0]).repeat(16))
+    full = turny(pred, x0).turn
+    clean = torch.ones(1, 32)
+    clean[:, 16:] = 0.0  # the second half's inputs were pure noise
+    halved = turny(pred, x0, clean).turn  # 15 steps weigh 1, one 0.5, the other 15 nothing
+    torch.testing.assert_close(halved, full * 15.5 / 31, rtol=1e-4, atol=1e-6)
+    assert float(turny(pred, x0, torch.zeros(1, 32)).turn) == 0.0
