@@ -10,11 +10,15 @@ the data.
 
 The speed term compares only how fast things move, not where to: the root's ground speed and
 every joint's speed in the body's own frame (root-centred and turned with the body's heading),
-per frame, in sizes per second. An estimate unsure of the direction of a step (which foot, how
-far the heading turns) minimises the other terms by shrinking the step; this one charges the
-shrinking itself, so the estimate keeps the data's pace. The joints are read in the body's frame
-so that turning the whole body is not joint motion: read root-centred in world axes, a body that
-sways its heading to and fro would earn joint speed without moving a limb.
+in sizes per second. An estimate unsure of the direction of a step (which foot, how far the
+heading turns) minimises the other terms by shrinking the step; this one charges the shrinking
+itself, so the estimate keeps the data's pace. Speeds are read over spans, not frame to frame:
+the root's over GROUND_SECONDS (its net displacement over the span), the joints' over
+JOINT_SECONDS. Read per frame, a root that loops or zigzags covers the data's path length while
+going nowhere, and jitter adds joint speed; over a span, only ground actually covered counts.
+The joints are read in the body's frame so that turning the whole body is not joint motion:
+read root-centred in world axes, a body that sways its heading to and fro would earn joint speed
+without moving a limb.
 
 The turn term compares how fast the body's heading turns, per frame, in radians per second: the
 heading is the root's world x axis on the ground (as in rootframe.py). Nothing else asks the
@@ -38,6 +42,8 @@ from tedi_core.data.skeleton import Skeleton, forward_kinematics
 from tedi_core.model.config import LossKind
 
 CONTACT_SHARPNESS = 12.0  # s(x) = 1 / (1 + exp(-12 (x - 0.5))): the paper's gate on contacts
+GROUND_SECONDS = 0.5  # the speed term reads the root's net displacement over this span
+JOINT_SECONDS = 0.1  # and each joint's displacement in the body's frame over this one
 
 
 @dataclass(frozen=True)
@@ -140,13 +146,19 @@ class TediLoss:
         size: float,
     ) -> Tensor:
         """Mean |speed error| over the root's ground speed and the joints' speeds in the body's
-        frame (p, q: root-centred positions in sizes; ph, qh: their headings)."""
+        frame, each over its span (p, q: root-centred positions in sizes; ph, qh: their
+        headings)."""
         xz = FeatureLayout(self.skeleton.num_joints).root_xz
-        ground_p = _norm(pred_f[..., xz]) * (self.fps / size)  # (B, K), the root's displacement
-        ground_q = _norm(true_f[..., xz]) * (self.fps / size)
+        k = pred_f.shape[1]
+        g = min(k - 1, max(1, round(GROUND_SECONDS * self.fps)))
+        j = min(k - 1, max(1, round(JOINT_SECONDS * self.fps)))
+        path_p = torch.cumsum(pred_f[..., xz], dim=1) / size  # (B, K, 2) the root's ground path
+        path_q = torch.cumsum(true_f[..., xz], dim=1) / size
+        ground_p = _norm(path_p[:, g:] - path_p[:, :-g]) * (self.fps / g)  # (B, K-g)
+        ground_q = _norm(path_q[:, g:] - path_q[:, :-g]) * (self.fps / g)
         lp, lq = _in_heading(p, ph), _in_heading(q, qh)
-        joints_p = _norm(lp[:, 1:] - lp[:, :-1]) * self.fps  # (B, K-1, J)
-        joints_q = _norm(lq[:, 1:] - lq[:, :-1]) * self.fps
+        joints_p = _norm(lp[:, j:] - lp[:, :-j]) * (self.fps / j)  # (B, K-j, J)
+        joints_q = _norm(lq[:, j:] - lq[:, :-j]) * (self.fps / j)
         ground = self._distance(ground_p, ground_q).mean()
         return (ground + self._distance(joints_p, joints_q).mean()) / 2
 

@@ -146,3 +146,18 @@ def test_the_turn_term_weighs_each_frame_step_by_how_clean_its_inputs_were() -> 
     halved = turny(pred, x0, clean).turn  # 15 steps weigh 1, one 0.5, the other 15 nothing
     torch.testing.assert_close(halved, full * 15.5 / 31, rtol=1e-4, atol=1e-6)
     assert float(turny(pred, x0, torch.zeros(1, 32)).turn) == 0.0
+
+
+def test_the_speed_term_charges_a_root_that_zigzags_over_the_path_length_of_the_data() -> None:
+    loss, x0 = batch()
+    speedy = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=1.0)
+    raw = speedy.normalizer.denormalize(x0.transpose(1, 2))
+    xz = FeatureLayout(7).root_xz
+    zigzag = raw.clone()
+    step = raw[..., xz].norm(dim=-1)  # (1, K) the data's per-frame step lengths
+    side = torch.tensor([1.0, -1.0]).repeat(16)[None, :]  # left, right, left, ... each frame
+    zigzag[..., xz.start] = 0.0
+    zigzag[..., xz.start + 1] = step * side  # every step as long as the data's, going nowhere
+    terms = speedy(speedy.normalizer.normalize(zigzag).transpose(1, 2), x0)
+    # the zigzag's frame-to-frame path is as long as the data's, but it covers no ground
+    assert float(terms.speed) > 0.25 * float(step.mean()) * 30.0 / loss.skeleton.size()
