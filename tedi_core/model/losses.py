@@ -16,6 +16,9 @@ itself, so the estimate keeps the data's pace. Speeds are read over spans, not f
 the root's over GROUND_SECONDS (its net displacement over the span), the joints' over
 JOINT_SECONDS. Read per frame, a root that loops or zigzags covers the data's path length while
 going nowhere, and jitter adds joint speed; over a span, only ground actually covered counts.
+The root's term also compares how much of that ground is covered sideways, across the body's
+heading at the middle of the span: the pace alone leaves the direction free, and a run that
+crabs sideways at the right pace would pay nothing for it.
 The joints are read in the body's frame so that turning the whole body is not joint motion:
 read root-centred in world axes, a body that sways its heading to and fro would earn joint speed
 without moving a limb.
@@ -154,12 +157,13 @@ class TediLoss:
         j = min(k - 1, max(1, round(JOINT_SECONDS * self.fps)))
         path_p = torch.cumsum(pred_f[..., xz], dim=1) / size  # (B, K, 2) the root's ground path
         path_q = torch.cumsum(true_f[..., xz], dim=1) / size
-        ground_p = _norm(path_p[:, g:] - path_p[:, :-g]) * (self.fps / g)  # (B, K-g)
-        ground_q = _norm(path_q[:, g:] - path_q[:, :-g]) * (self.fps / g)
+        pace_p, side_p = _travel(path_p, ph, g)  # (B, K-g) each, sizes per span
+        pace_q, side_q = _travel(path_q, qh, g)
         lp, lq = _in_heading(p, ph), _in_heading(q, qh)
         joints_p = _norm(lp[:, j:] - lp[:, :-j]) * (self.fps / j)  # (B, K-j, J)
         joints_q = _norm(lq[:, j:] - lq[:, :-j]) * (self.fps / j)
-        ground = self._distance(ground_p, ground_q).mean()
+        ground = (self._distance(pace_p, pace_q) + self._distance(side_p, side_q)).mean()
+        ground = ground * (self.fps / g)
         return (ground + self._distance(joints_p, joints_q).mean()) / 2
 
     def _foot(self, centred: Tensor, pred_f: Tensor, true_f: Tensor, size: float) -> Tensor:
@@ -179,6 +183,15 @@ class TediLoss:
 def _norm(v: Tensor) -> Tensor:
     """Euclidean norm over the last axis, with a gradient that stays finite at 0."""
     return (v.square().sum(-1) + 1e-12).sqrt()
+
+
+def _travel(path: Tensor, heading: Tensor, span: int) -> tuple[Tensor, Tensor]:
+    """The ground a path (B, K, 2) covers over each `span` frames, and its part across the
+    heading (B, K, 2) at the span's middle frame: (B, K - span) each, in the path's units."""
+    step = path[:, span:] - path[:, :-span]
+    h = heading[:, span // 2 : span // 2 + step.shape[1]]
+    side = step[..., 1] * h[..., 0] - step[..., 0] * h[..., 1]
+    return _norm(step), side
 
 
 def _in_heading(positions: Tensor, heading: Tensor) -> Tensor:

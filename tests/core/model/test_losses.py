@@ -73,19 +73,20 @@ def test_the_velocity_weight_enters_the_total() -> None:
     assert float(terms.vel) > 0
 
 
-def test_speed_loss_charges_a_shrunk_step_and_not_a_turned_one() -> None:
-    loss = batch()[0]
+def test_speed_loss_charges_a_shrunk_step_and_a_crab_step_not_a_turned_one() -> None:
+    loss, x0 = batch()
     speedy = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=1.0)
-    _, x0 = batch()
-    layout = FeatureLayout(7)
     raw = speedy.normalizer.denormalize(x0.transpose(1, 2))
-    shrunk, turned = raw.clone(), raw.clone()
-    shrunk[..., layout.root_xz] *= 0.5  # the same direction, half the ground covered
-    dx, dz = raw[..., 0].clone(), raw[..., 1].clone()
-    turned[..., 0], turned[..., 1] = -dz, dx  # the same pace, walked 90 degrees off
-    terms = [speedy(speedy.normalizer.normalize(f).transpose(1, 2), x0) for f in (shrunk, turned)]
+    shrunk = raw.clone()
+    shrunk[..., FeatureLayout(7).root_xz] *= 0.5  # the same direction, half the ground covered
+    quarter = torch.full((32,), torch.pi / 2)
+    turned = _yawed(speedy, x0, quarter)  # the whole walk 90 degrees off: body and path
+    crab = _yawed(speedy, x0, quarter, body=False)  # the path turned, the body facing as before
+    preds = [speedy.normalizer.normalize(shrunk).transpose(1, 2), turned, crab]
+    terms = [speedy(pred, x0) for pred in preds]
     assert float(terms[1].recon) > float(terms[0].recon)  # the turn is the larger feature error
-    assert float(terms[0].speed) > 0.05 and float(terms[1].speed) < 1e-4  # pace is all it reads
+    assert float(terms[0].speed) > 0.05 and float(terms[1].speed) < 1e-4  # pace, not direction
+    assert float(terms[2].speed) > 0.05  # but going sideways at the data's pace is charged
 
 
 def test_the_speed_weight_enters_the_total_and_is_differentiable_at_rest() -> None:
@@ -101,19 +102,31 @@ def test_the_speed_weight_enters_the_total_and_is_differentiable_at_rest() -> No
     assert pred.grad is not None and torch.isfinite(pred.grad).all()
 
 
-def _yawed(loss: TediLoss, x0: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
-    """x0 with the whole body turned about the vertical by `angles` (K,) radians per frame, the
-    root's path left as it is."""
+def _yawed(
+    loss: TediLoss, x0: torch.Tensor, angles: torch.Tensor, body: bool = True, path: bool = True
+) -> torch.Tensor:
+    """x0 with the body (its root rotation) and its path (the root's displacements) turned
+    about the vertical by `angles` (K,) radians per frame."""
     raw = loss.normalizer.denormalize(x0.transpose(1, 2))
-    root = FeatureLayout(7).joint(0)
-    turned = rotation_about_y(angles.double()).float() @ sixd_to_matrix(raw[..., root])
-    raw[..., root] = matrix_to_6d(turned)
+    layout = FeatureLayout(7)
+    turn = rotation_about_y(angles.double()).float()  # (K, 3, 3)
+    if body:
+        root = layout.joint(0)
+        raw[..., root] = matrix_to_6d(turn @ sixd_to_matrix(raw[..., root]))
+    if path:
+        d = raw[..., layout.root_xz]
+        step = torch.stack([d[..., 0], torch.zeros_like(d[..., 0]), d[..., 1]], dim=-1)
+        step = (turn @ step.unsqueeze(-1)).squeeze(-1)
+        raw[..., layout.root_xz] = step[..., [0, 2]]
     return loss.normalizer.normalize(raw).transpose(1, 2)
 
 
 def test_turn_loss_charges_a_swaying_heading_and_the_speed_loss_does_not() -> None:
     loss, x0 = batch()
     both = TediLoss(loss.skeleton, loss.normalizer, fps=30.0, w_speed=1.0, w_turn=1.0)
+    raw = both.normalizer.denormalize(x0.transpose(1, 2))
+    raw[..., FeatureLayout(7).root_xz] = 0.0  # limbs moving on the spot: no path to turn
+    x0 = both.normalizer.normalize(raw).transpose(1, 2)
     turned = both(_yawed(both, x0, torch.full((32,), 0.7)), x0)  # faces 40 degrees off
     sway = 0.3 * torch.tensor([1.0, -1.0]).repeat(16)  # 17 degrees left, right, left, ...
     swaying = both(_yawed(both, x0, sway), x0)
@@ -161,3 +174,4 @@ def test_the_speed_term_charges_a_root_that_zigzags_over_the_path_length_of_the_
     terms = speedy(speedy.normalizer.normalize(zigzag).transpose(1, 2), x0)
     # the zigzag's frame-to-frame path is as long as the data's, but it covers no ground
     assert float(terms.speed) > 0.25 * float(step.mean()) * 30.0 / loss.skeleton.size()
+
