@@ -71,15 +71,22 @@ def test_the_bundled_model_has_a_table_of_walk_run_and_dash() -> None:
     assert [name for name, _ in table.gaits] == ["walk", "run", "dash"]
 
 
-def test_the_small_candidate_is_a_labelled_model_under_the_flop_budget() -> None:
-    """tedi_core/models/small.pt (docs/model-card.md): the bundled model's labels, gaits and
-    advice on a network of at most 0.15 GFLOP per pass."""
-    path = Path(tedi_core.__file__).parent / "models" / "small.pt"
-    small, bundled = load_model(path), load_model()
-    assert small.config.vocabulary == bundled.config.vocabulary
-    assert small.advice == bundled.advice
-    table = gaits_of(small.metadata)
-    assert table is not None and [name for name, _ in table.gaits] == ["walk", "run", "dash"]
+def test_the_bundled_model_is_a_labelled_network_under_the_flop_budget() -> None:
+    """tedi_core/models/default.pt is the small network (docs/model-card.md), at most 0.15
+    GFLOP per pass; the previous default, wide.pt, ships beside it with the same labels,
+    gaits and sampling advice, and costs more than twice as much."""
+    path = Path(tedi_core.__file__).parent / "models" / "wide.pt"
+    bundled, wide = load_model(), load_model(path)
+    assert bundled.config.vocabulary == wide.config.vocabulary
+    assert bundled.advice == wide.advice
+    for model in (bundled, wide):
+        table = gaits_of(model.metadata)
+        assert table is not None and [name for name, _ in table.gaits] == ["walk", "run", "dash"]
     device = torch.device("cpu")
-    cond = staircase_conditioning(small.network, small.config.window, 1, device)
-    assert count_gflop_per_frame(small.network, cond, 1, device) <= 0.15
+    gflop = [
+        count_gflop_per_frame(
+            m.network, staircase_conditioning(m.network, m.config.window, 1, device), 1, device
+        )
+        for m in (bundled, wide)
+    ]
+    assert gflop[0] <= 0.15 < 2 * gflop[0] < gflop[1]

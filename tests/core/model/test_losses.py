@@ -174,4 +174,3 @@ def test_the_speed_term_charges_a_root_that_zigzags_over_the_path_length_of_the_
     terms = speedy(speedy.normalizer.normalize(zigzag).transpose(1, 2), x0)
     # the zigzag's frame-to-frame path is as long as the data's, but it covers no ground
     assert float(terms.speed) > 0.25 * float(step.mean()) * 30.0 / loss.skeleton.size()
-
