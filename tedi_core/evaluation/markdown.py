@@ -135,8 +135,7 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         "",
         "Written by `tedi-eval report` (do not edit by hand: rerun it). Command:",
         "",
-        "    tedi-eval report --data ../shared/data/bandai-namco --out docs \\",
-        "        --outpaint runs/eval-outpaint/model.pt --ablation runs/eval-staircase/model.pt",
+        *_command(report["checkpoints"], report["threads"]),
         "",
         f"Every generated row: {report['seeds']} seeds x {report['minutes']:g} min at "
         f"{report['fps']:g} fps from one walking primer (K = {report['window']}); "
@@ -175,6 +174,16 @@ def write_markdown(report: dict[str, Any], path: Path) -> None:
         DEFINITIONS,
     ]
     path.write_text("\n".join(lines) + "\n")
+
+
+def _command(checkpoints: dict[str, str], threads: int) -> list[str]:
+    """The command that wrote the report: its checkpoints as given (the bundled TEDi model
+    takes no --tedi)."""
+    flags = [f"--{role} {path}" for role, path in checkpoints.items() if path != "bundled default"]
+    return [
+        "    tedi-eval report --data ../shared/data/bandai-namco --out docs \\",
+        f"        {' '.join(flags)} --threads {threads}",
+    ]
 
 
 def _pace(pace: dict[str, Any] | None) -> list[str]:

@@ -23,6 +23,7 @@ from tedi_core.evaluation.features import (
     kinetic_features,
     window_starts,
 )
+from tedi_core.evaluation.markdown import _command
 from tedi_core.evaluation.outpaint import outpaint_features, seam_frames
 from tedi_core.evaluation.output import write_json
 from tests.helpers.models import make_model
@@ -304,3 +305,12 @@ def test_a_report_is_printed_and_written_where_asked(
     assert json.loads(capsys.readouterr().out) == report
     write_json(report, None)  # printed only
     assert json.loads(capsys.readouterr().out) == report
+
+
+def test_the_reports_command_names_the_checkpoints_it_ran() -> None:
+    ran = {"tedi": "bundled default", "outpaint": "a/out.pt", "ablation": "b/stair.pt"}
+    head, flags = _command(ran, 1)
+    assert head.split()[:2] == ["tedi-eval", "report"]
+    assert flags.split() == ["--outpaint", "a/out.pt", "--ablation", "b/stair.pt", "--threads", "1"]
+    _, flags = _command({**ran, "tedi": "runs/x.pt"}, 2)
+    assert flags.split()[:2] == ["--tedi", "runs/x.pt"] and flags.endswith("--threads 2")
