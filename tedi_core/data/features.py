@@ -123,10 +123,11 @@ def decode_motion(
     return Motion(skeleton, rotations, root, fps)
 
 
-def joint_positions(
+def joint_transforms(
     features: Tensor, skeleton: Skeleton, origin: Tensor | None = None, root_centred: bool = False
-) -> Tensor:
-    """(..., N, J, 3) global joint positions from features (differentiable).
+) -> tuple[Tensor, Tensor]:
+    """(..., N, J, 3, 3) global joint rotations and (..., N, J, 3) positions from features
+    (differentiable).
 
     With `root_centred`, the root's ground position is put at the origin on every frame (its
     height kept): the positions the FK loss compares.
@@ -136,4 +137,11 @@ def joint_positions(
         root = torch.cat(
             [torch.zeros_like(root[..., :1]), root[..., 1:2], torch.zeros_like(root[..., :1])], -1
         )
-    return forward_kinematics(skeleton, rotations, root)[1]
+    return forward_kinematics(skeleton, rotations, root)
+
+
+def joint_positions(
+    features: Tensor, skeleton: Skeleton, origin: Tensor | None = None, root_centred: bool = False
+) -> Tensor:
+    """(..., N, J, 3) global joint positions from features (see `joint_transforms`)."""
+    return joint_transforms(features, skeleton, origin, root_centred)[1]

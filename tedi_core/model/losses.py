@@ -39,10 +39,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from tedi_core.data.features import FeatureLayout, decode
+from tedi_core.data.features import FeatureLayout, joint_transforms
 from tedi_core.data.normalizer import Normalizer
-from tedi_core.data.skeleton import Skeleton, forward_kinematics
+from tedi_core.data.skeleton import Skeleton
 from tedi_core.model.config import LossKind
+from tedi_core.model.rootframe import ground_heading
 
 CONTACT_SHARPNESS = 12.0  # s(x) = 1 / (1 + exp(-12 (x - 0.5))): the paper's gate on contacts
 GROUND_SECONDS = 0.5  # the speed term reads the root's net displacement over this span
@@ -91,6 +92,8 @@ class TediLoss:
         true_f = self.normalizer.denormalize(target.transpose(1, 2))
         size = self.skeleton.size()
         p, ph = self._body(pred_f)  # (B, K, J, 3) root-centred in sizes, (B, K, 2) heading
+        xz = FeatureLayout(self.skeleton.num_joints).root_xz
+        path_p = torch.cumsum(pred_f[..., xz], dim=1) / size  # (B, K, 2) the root's ground path
         zero = torch.zeros((), device=pred.device)
         fk, vel, speed, turn = zero, zero, zero, zero
         if self.w_fk or self.w_vel or self.w_speed or self.w_turn:
@@ -99,12 +102,12 @@ class TediLoss:
             fk = self._distance(p, q).mean()
             vel = self._distance(p[:, 1:] - p[:, :-1], q[:, 1:] - q[:, :-1]).mean()
             if self.w_speed:
-                speed = self._speed(pred_f, p, ph, true_f, q, qh, size)
+                speed = self._speed(path_p, p, ph, true_f, q, qh, size)
             if self.w_turn:
                 turn = self._turn(ph, qh, clean)
         foot = zero
         if self.w_foot:
-            foot = self._foot(p, pred_f, true_f, size)
+            foot = self._foot(p, path_p, true_f)
         total = (
             self.w_recon * recon
             + self.w_fk * fk
@@ -126,21 +129,17 @@ class TediLoss:
     def _body(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """(B, K, C) features -> root-centred joint positions (B, K, J, 3) in sizes (the
         root's height kept) and the unit heading (B, K, 2) of the root on the ground (x, z)."""
-        rotations, root = decode(features, self.skeleton)
-        centred = torch.cat(
-            [torch.zeros_like(root[..., :1]), root[..., 1:2], torch.zeros_like(root[..., :1])], -1
+        world, positions = joint_transforms(features, self.skeleton, root_centred=True)
+        return positions / self.skeleton.size(), ground_heading(
+            world[..., self.skeleton.root, :, :]
         )
-        world, positions = forward_kinematics(self.skeleton, rotations, centred)
-        axis = world[..., self.skeleton.root, [0, 2], 0]  # the root's x column on the ground
-        heading = axis / (axis.square().sum(-1, keepdim=True) + 1e-8).sqrt()
-        return positions / self.skeleton.size(), heading
 
     def _distance(self, a: Tensor, b: Tensor) -> Tensor:
         return (a - b).abs() if self.kind == "l1" else (a - b).square()
 
     def _speed(
         self,
-        pred_f: Tensor,
+        path_p: Tensor,
         p: Tensor,
         ph: Tensor,
         true_f: Tensor,
@@ -149,13 +148,12 @@ class TediLoss:
         size: float,
     ) -> Tensor:
         """Mean |speed error| over the root's ground speed and the joints' speeds in the body's
-        frame, each over its span (p, q: root-centred positions in sizes; ph, qh: their
-        headings)."""
+        frame, each over its span (path_p: the predicted ground path in sizes; p, q:
+        root-centred positions in sizes; ph, qh: their headings)."""
         xz = FeatureLayout(self.skeleton.num_joints).root_xz
-        k = pred_f.shape[1]
+        k = path_p.shape[1]
         g = min(k - 1, max(1, round(GROUND_SECONDS * self.fps)))
         j = min(k - 1, max(1, round(JOINT_SECONDS * self.fps)))
-        path_p = torch.cumsum(pred_f[..., xz], dim=1) / size  # (B, K, 2) the root's ground path
         path_q = torch.cumsum(true_f[..., xz], dim=1) / size
         pace_p, side_p = _travel(path_p, ph, g)  # (B, K-g) each, sizes per span
         pace_q, side_q = _travel(path_q, qh, g)
@@ -166,11 +164,11 @@ class TediLoss:
         ground = ground * (self.fps / g)
         return (ground + self._distance(joints_p, joints_q).mean()) / 2
 
-    def _foot(self, centred: Tensor, pred_f: Tensor, true_f: Tensor, size: float) -> Tensor:
-        """Planted feet must not move in the world: add the root's ground path back."""
+    def _foot(self, centred: Tensor, xz: Tensor, true_f: Tensor) -> Tensor:
+        """Planted feet must not move in the world: add the root's ground path xz (B, K, 2),
+        in sizes, back."""
         feet = list(self.skeleton.foot_joints())
         layout = FeatureLayout(self.skeleton.num_joints)
-        xz = torch.cumsum(pred_f[..., layout.root_xz], dim=1) / size  # (B, K, 2)
         ground = torch.stack([xz[..., 0], torch.zeros_like(xz[..., 0]), xz[..., 1]], dim=-1)
         pos = centred[..., feet, :] + ground.unsqueeze(-2)  # (B, K, 4, 3) world, in sizes
         step = pos[:, 1:] - pos[:, :-1]

@@ -60,9 +60,7 @@ class HeadingFrame:
             r = sixd_to_matrix(sixd)  # (B, K, 3, 3)
             world = r if world is None else world @ r
         assert world is not None
-        axis = world[..., [0, 2], 0]  # (B, K, 2): the x column on the ground
-        axis = axis / (axis.square().sum(-1, keepdim=True) + EPS).sqrt()
-        return axis.transpose(1, 2)  # (B, 2, K)
+        return ground_heading(world).transpose(1, 2)  # (B, 2, K)
 
     def to_world(self, local: Tensor, x0: Tensor) -> Tensor:
         """`local` (B, 2, K): normalised displacement outputs in the heading frame -> world."""
@@ -73,6 +71,13 @@ class HeadingFrame:
         hx, hz = h.unbind(1)
         world = torch.stack([a * hx - b * hz, a * hz + b * hx], dim=1)  # rotate by the heading
         return (world / std).to(local.dtype)
+
+
+def ground_heading(world: Tensor) -> Tensor:
+    """(..., 3, 3) world rotations of the root -> (..., 2) unit heading on the ground (x, z):
+    the x column's horizontal part, fading to zero where it is shorter than sqrt(EPS)."""
+    axis = world[..., [0, 2], 0]
+    return axis / (axis.square().sum(-1, keepdim=True) + EPS).sqrt()
 
 
 def heading_frame(
