@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
@@ -23,6 +24,7 @@ from tedi_core.sampling.footlock import FootLockConfig
 from tedi_server import errors, redact
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
+from tedi_server.hardware import serving
 from tedi_server.limits import BodyLimit
 from tedi_server.metrics import Metrics
 from tedi_server.routes import ROUTERS
@@ -30,6 +32,7 @@ from tedi_server.settings import Settings
 from tedi_server.state import ServerState
 
 __all__ = ["ServerState", "create_app"]
+log = logging.getLogger("tedi_server")
 
 
 def create_app(settings: Settings | None = None, model: TediModel | None = None) -> FastAPI:
@@ -67,6 +70,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
 
 def _state(settings: Settings, model: TediModel) -> ServerState:
     metrics = Metrics()
+    precision, backend = serving(settings)
     engine = Engine(
         model,
         metrics,
@@ -75,9 +79,11 @@ def _state(settings: Settings, model: TediModel) -> ServerState:
         lookahead=settings.lookahead_frames,
         warmup_steps=settings.warmup_steps,
         foot_lock=FootLockConfig() if settings.foot_lock else None,
-        precision=settings.precision,
+        precision=precision,
         warm_pool=settings.warm_pool,
-        traced=settings.trace,
+        backend=backend,
+        threads=settings.threads or torch.get_num_threads(),
+        capacity_budget=settings.capacity_budget,
     )
     return ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 
@@ -86,7 +92,8 @@ def _state(settings: Settings, model: TediModel) -> ServerState:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Run the engine and the idle-session reaper while the app serves; close every session."""
     state: ServerState = app.state.tedi
-    state.engine.start(asyncio.get_running_loop())
+    state.engine.start(asyncio.get_running_loop(), calibrate=bool(state.settings.capacity_budget))
+    log.info("%s", state.capacity_line())
     reaper = asyncio.create_task(state.expire_idle())
     try:
         yield

@@ -44,6 +44,7 @@ from websockets.asyncio.client import connect
 from tedi_core.bench.sampler import bench_sampler
 from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
+from tedi_server.hardware import describe_cpu, serving
 from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings
 
@@ -289,8 +290,9 @@ def bench_server(
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
-        "precision": Settings().precision,
-        "traced": Settings().trace,
+        "precision": serving(Settings())[0],
+        "backend": serving(Settings())[1],
+        "cpu": describe_cpu(),
         "frames_per_step": frames_per_step,
         "seeded": seeded,
         "labels": labels,
@@ -345,7 +347,8 @@ def _measure(
     tuple[float | None, float | None],
 ]:
     idle_rss = rss_mb(pid)
-    settings = Settings()  # TEDI_DEVICE, TEDI_PRECISION and TEDI_TRACE, as the server read them
+    settings = Settings()  # TEDI_DEVICE, TEDI_PRECISION and TEDI_BACKEND, as the server read them
+    precision, backend = serving(settings)
     log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB)")
     import torch  # the raw phases run here, with the server's thread count
 
@@ -359,10 +362,11 @@ def _measure(
             [sessions],
             [s],
             steps=50,
-            precision=settings.precision,
+            precision=precision,
             labels=ids,
             guidance=labels.get("guidance"),
-            traced=settings.trace,
+            backend=backend,
+            threads=threads,
         )
         return rows[0].frames_per_s_total
 

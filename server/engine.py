@@ -15,11 +15,12 @@ little. One batch is in flight at a time, in order; `Session.in_flight` counts i
 the lookahead is not overrun, and `locked` waits for it first, so a request always sees a
 session's frames and stream agree.
 
-Tracing (TEDI_TRACE, on by default). Between two kernels of an eager forward pass the engine
-thread runs Python and needs the GIL back; whenever the decoder thread or the event loop holds
-it then, the engine waits (up to the interpreter's switch interval). So the samplers run the
-network as a TorchScript trace (tedi_core/model/traced.py), which holds no GIL for the whole
-pass. `start` makes the trace (`prepare`) before the server takes its first request.
+Backend (TEDI_BACKEND; auto: ONNX Runtime for float32 on a CPU). Between two kernels of an
+eager forward pass the engine thread runs Python and needs the GIL back; whenever the decoder
+thread or the event loop holds it then, the engine waits (up to the interpreter's switch
+interval). ONNX Runtime (tedi_core/model/onnx.py) holds no GIL for the whole pass and is faster
+on a CPU. One OnnxNetwork serves the samplers of every frames-per-step; `start` runs each
+sampler's first pass (`prepare`) before the server takes its first request.
 
 Warm pool. A cold start costs `warmup_steps` forward passes before its first frame, and a burst
 of new sessions shares those passes with every other session. So when it has nothing else to do
@@ -56,11 +57,13 @@ from torch import Tensor
 from tedi_core.data.primer import Primer
 from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
-from tedi_core.model.traced import TracedNetwork
+from tedi_core.model.onnx import OnnxNetwork
+from tedi_core.model.unet import Unet1D
 from tedi_core.sampling.footlock import FootLock, FootLockConfig, foot_lock_for
 from tedi_core.sampling.inpainting import Controller
-from tedi_core.sampling.sampler import Precision, RollingSampler, StepOutput, Stream
+from tedi_core.sampling.sampler import Backend, Precision, RollingSampler, StepOutput, Stream
 from tedi_server import steering
+from tedi_server.capacity import BUDGET, CALIBRATION_ROWS, Capacity, Group, Load, network_rows
 from tedi_server.errors import ApiError
 from tedi_server.frames import decode_frames
 from tedi_server.metrics import Metrics
@@ -82,7 +85,9 @@ class Engine:
         foot_lock: FootLockConfig | None = None,
         precision: Precision = "float32",
         warm_pool: int = 0,
-        traced: bool = False,
+        backend: Backend = "torch",
+        threads: int = 1,
+        capacity_budget: float = BUDGET,
     ) -> None:
         self.model = model
         self.metrics = metrics
@@ -91,12 +96,18 @@ class Engine:
         self.lookahead = lookahead
         self.foot_lock = foot_lock  # None: streams go out as generated
         self.conditioned = model.config.unet.conditioned  # frames carry their labels
-        # one trace of the network for every frames-per-step: made once, at start
-        trace = TracedNetwork(model.network.to(self.device)) if traced else False
+        # one ONNX Runtime session of the network for every frames-per-step (threads: its
+        # intra-op threads, as torch's for an eager network)
+        network = model.network.to(self.device)
+        shared: Backend | OnnxNetwork = backend
+        if backend == "onnx" and isinstance(network, Unet1D):  # a test's module runs eagerly
+            shared = OnnxNetwork(network, model.config.window, threads=max(1, threads))
         self.samplers = {
-            s: RollingSampler(model, s, device=self.device, precision=precision, traced=trace)
+            s: RollingSampler(model, s, device=self.device, precision=precision, backend=shared)
             for s in model.config.frames_per_step
         }
+        self.backend = backend if isinstance(shared, OnnxNetwork) or backend == "torch" else "torch"
+        self.precision = precision
         k = model.config.window
         self.warmup_stride = {  # levels per warm-up step so a start takes `warmup_steps` passes
             s: max(1, min(k - s, -(-(k - s) // warmup_steps))) for s in self.samplers
@@ -112,13 +123,17 @@ class Engine:
         self.warm_pool = warm_pool  # warmed streams kept per frames-per-step (0: none)
         self._pool: dict[int, deque[tuple[int, Stream]]] = {s: deque() for s in self.samplers}
         self._warming: list[tuple[int, int, Stream]] = []  # (s, seed, stream) being warmed
+        # what this machine streams in real time, calibrated by start() (capacity.py)
+        self.capacity = Capacity(model.config.fps, budget=capacity_budget)
         self._decoder = ThreadPoolExecutor(1, thread_name_prefix="tedi-decode")
         self._decoding: Future[None] | None = None  # the batch being decoded
 
     # -- life cycle -------------------------------------------------------------------------
-    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+    def start(self, loop: asyncio.AbstractEventLoop, calibrate: bool = True) -> None:
         for sampler in self.samplers.values():
-            sampler.prepare()  # the network's trace, before the server takes its first request
+            sampler.prepare()  # the backend's first pass, before the server takes a request
+        if calibrate:
+            self.calibrate()
         self._loop = loop
         self._thread = threading.Thread(target=self._run, name="tedi-engine", daemon=True)
         self._thread.start()
@@ -136,6 +151,54 @@ class Engine:
 
     def alive(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
+
+    # -- capacity (capacity.py) ---------------------------------------------------------------
+    @torch.inference_mode()
+    def calibrate(self, repeats: int = 3) -> None:
+        """Time steady steps at CALIBRATION_ROWS rows per frames-per-step, and the decoding
+        of 1 and 8 sessions' frames, and fit the capacity to them (before the engine runs)."""
+        most = max(CALIBRATION_ROWS)
+        steps: dict[int, list[tuple[int, float]]] = {}
+        decodes: list[tuple[int, float]] = []
+        for s, sampler in self.samplers.items():
+            streams = [
+                sampler.start(seed, warmup_stride=self.model.config.window - s)
+                for seed in range(most)
+            ]
+            while sampler.warmup_steps(streams[0]) > 0:
+                sampler.step(streams)
+            steps[s] = []
+            for rows in CALIBRATION_ROWS:
+                batch = streams[:rows]
+                sampler.step(batch)  # the first call of a batch size may allocate
+                steps[s].append((rows, _median_seconds(repeats, sampler.step, batch)))
+            for sessions in (1, 8):
+                out = sampler.step(streams[:sessions])
+                args = (
+                    self.model,
+                    torch.stack([o.frames for o in out]),  # (B, s, C)
+                    torch.zeros(sessions, 2),  # origins
+                    [0] * sessions,
+                    [1.0] * sessions,
+                    [self.new_foot_lock() for _ in range(sessions)],
+                )
+                decodes.append((sessions * s, _median_seconds(repeats, decode_frames, *args)))
+        self.capacity.fit(steps, decodes)
+
+    def load(self, sessions: list[Session] | None = None) -> dict[int, Group]:
+        """The live sessions (or `sessions`) grouped by frames per step, with their rows."""
+        groups: dict[int, Group] = {}
+        for x in list(self.sessions.values()) if sessions is None else sessions:
+            groups[x.s] = groups.get(x.s, Group()).plus(self.rows(x.stream))
+        return groups
+
+    def rows(self, stream: Stream) -> int:
+        """Network rows `stream` takes per step (capacity.network_rows)."""
+        labelled = stream.labels is not None and bool(stream.labels.any())
+        return network_rows(self.conditioned, labelled, stream.guidance)
+
+    def fits(self, s: int, rows: int, load: Load | None = None) -> bool:
+        return self.capacity.fits(self.load() if load is None else load, s, rows)
 
     # -- sessions (call under no lock; they take it) ----------------------------------------
     def new_stream(
@@ -304,8 +367,14 @@ class Engine:
             if x.closed:
                 continue
             try:
+                rows = self.rows(x.stream)
                 steering.apply(x, self.samplers[x.s], command)
                 self.metrics.controls_applied.inc()
+                if self.rows(x.stream) > rows and not self.capacity.holds(self.load(live)):
+                    # the command's gait labelled a stream with guidance: a second pass the
+                    # capacity has no room for, so it follows its label unguided (one pass)
+                    x.stream.guidance = 1.0
+                    log.info("session %s: gait label at guidance 1 (at capacity)", x.id)
             except (ApiError, ValueError):
                 log.warning("session %s: a control message was refused", x.id, exc_info=True)
 
@@ -350,8 +419,11 @@ class Engine:
             for x, state in zip(batch, saved, strict=True):
                 x.stream.restore(state)
             return [pair for x in batch if (pair := self._step_alone(sampler, x)) is not None]
-        self.metrics.step_seconds.observe(time.perf_counter() - started)
+        seconds = time.perf_counter() - started
+        self.metrics.step_seconds.observe(seconds)
         self.metrics.batch_size.observe(len(batch))
+        if all(o.emitted for o in outputs):  # a steady step: the capacity's fit follows it
+            self.capacity.observe(s, sum(self.rows(x.stream) for x in batch), seconds)
         for x in batch:
             x.failures = 0
         return [(x, o) for x, o in zip(batch, outputs, strict=True) if o.emitted]
@@ -430,3 +502,13 @@ def _ids(out: StepOutput) -> Tensor:
     if out.labels is None:
         raise ValueError("a conditioned model's step output carries no labels")
     return out.labels
+
+
+def _median_seconds(repeats: int, fn: Callable[..., object], *args: Any) -> float:
+    """The median wall time of `repeats` calls of fn(*args)."""
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - started)
+    return sorted(times)[len(times) // 2]

@@ -41,6 +41,20 @@ class Metrics:
         self.client_lag = Gauge(
             "tedi_client_lag_frames", "Frames the furthest-behind client is behind", registry=r
         )
+        self.capacity = Gauge(
+            "tedi_capacity_sessions",
+            "Unlabelled sessions this machine streams in real time alone, per frames per step",
+            ["frames_per_step"],
+            registry=r,
+        )
+        self.headroom = Gauge(
+            "tedi_capacity_headroom",
+            "Share of the capacity free with the live sessions",
+            registry=r,
+        )
+        self.refused = Counter(
+            "tedi_sessions_refused", "Sessions refused at capacity (429)", registry=r
+        )
         self.sessions_created = Counter("tedi_sessions_created", "Sessions created", registry=r)
         self.sessions_expired = Counter(
             "tedi_sessions_expired", "Sessions closed after their idle TTL", registry=r

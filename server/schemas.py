@@ -68,7 +68,11 @@ class MotionInput(Strict):
 
 class CreateSession(Strict):
     seed: int | None = Field(None, ge=0, lt=2**63, description="random seed; unset: drawn")
-    frames_per_step: int = Field(1, description="frames per forward pass (as trained: 1, 2, 4)")
+    frames_per_step: int | Literal["auto"] = Field(
+        1,
+        description='frames per forward pass (as trained: 1, 2, 4), or "auto": the smallest '
+        "that the server's capacity still streams in real time (429 when none does)",
+    )
     fps: Finite | None = Field(None, description="must be the model's fps when given")
     primer: MotionInput | None = Field(None, description="the clip the stream continues")
     snapshot: dict[str, Any] | None = Field(
@@ -261,6 +265,16 @@ class Health(BaseModel):
     sessions: int
     model_step: int
     device: str
+    backend: str = Field(description="what runs the network: onnx or torch (TEDI_BACKEND)")
+    precision: str = Field(description="float32 or bfloat16 (TEDI_PRECISION)")
+    capacity: dict[str, int] = Field(
+        description="per frames per step: unlabelled sessions this machine streams in real time "
+        "alone (a labelled session with guidance takes twice the network's work); empty "
+        "before calibration or with TEDI_CAPACITY_BUDGET=0"
+    )
+    headroom: float | None = Field(
+        description="share of the capacity still free with the live sessions (null: not calibrated)"
+    )
 
 
 # -- admin (drain.py) -----------------------------------------------------------------------

@@ -43,8 +43,19 @@ class Settings(BaseSettings):
         description="if set, enables the admin routes (drain, adopt) with it in the "
         "X-Admin-Key header",
     )
-    max_sessions: int = Field(64, ge=1, description="live sessions at most (429 beyond)")
+    max_sessions: int = Field(
+        64, ge=1, description="live sessions at most (429 beyond), whatever the capacity"
+    )
     max_batch: int = Field(64, ge=1, description="streams in one forward pass at most")
+    capacity_budget: float = Field(
+        0.8,
+        ge=0,
+        le=1,
+        description="admit a session only while the engine's measured step and decoding times "
+        "(calibrated at start-up, kept current) say every session still streams in real time "
+        "with the engine and decoder busy at most this share of each second (429 beyond; "
+        "0: no such check, only TEDI_MAX_SESSIONS)",
+    )
     session_ttl_s: float = Field(
         600.0, gt=0, description="a session with no client and no request for this long expires"
     )
@@ -60,16 +71,18 @@ class Settings(BaseSettings):
         description="a client further behind the session's newest frame than this is closed "
         "(close code 4008); must not exceed history_s",
     )
-    precision: Literal["float32", "bfloat16"] = Field(
-        "float32",
-        description="the network's arithmetic: bfloat16 is faster only on a CPU with bf16 "
-        "units and far slower on one without (`tedi-bench sampler` tells; README), and its "
-        "streams are no longer bit-identical across batches",
+    precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto",
+        description="the network's arithmetic: auto is bfloat16 where the CPU has bfloat16 "
+        "units (AVX-512 BF16, AMX) and float32 elsewhere; bfloat16 without them is far slower "
+        "(`tedi-bench sampler` tells; README), and its streams are no longer bit-identical "
+        "across batches",
     )
-    trace: bool = Field(
-        True,
-        description="run the network as a TorchScript trace: the same frames, but the forward "
-        "pass holds no GIL, so the event loop and the decoder thread do not stall the engine",
+    backend: Literal["auto", "onnx", "torch"] = Field(
+        "auto",
+        description="what runs the network's streaming passes: onnx (ONNX Runtime: faster on "
+        "a CPU, and the pass holds no GIL, so the event loop and the decoder thread do not "
+        "stall the engine), torch (eager), or auto: onnx for float32 on a CPU, torch otherwise",
     )
     warmup_steps: int = Field(
         4, ge=1, description="forward passes that lower a new session's buffer to the staircase"

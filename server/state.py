@@ -15,7 +15,7 @@ import logging
 import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from torch import Tensor
 
@@ -24,9 +24,11 @@ from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.inpainting import Controller
 from tedi_core.sampling.sampler import Stream
 from tedi_server import labels, snapshot
+from tedi_server.capacity import network_rows
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
 from tedi_server.errors import ApiError
+from tedi_server.hardware import describe_cpu
 from tedi_server.inputs import motion_features
 from tedi_server.metrics import Metrics
 from tedi_server.origins import OriginPolicy
@@ -86,10 +88,78 @@ class ServerState:
         tag = self.settings.replica
         return new_session_id() if tag is None else f"{tag}-{new_session_id()}"
 
-    def check_capacity(self) -> None:
+    def check_capacity(
+        self, wanted: int | Literal["auto"] | None = None, rows: int = 1
+    ) -> int | None:
+        """The frames per step a new session of `rows` network rows gets (`wanted`, or with
+        "auto" the smallest trained s that still fits); 429 when TEDI_MAX_SESSIONS are live or
+        the engine's measured capacity cannot take it at 30 fps (capacity.py). `wanted` None:
+        only the session count is checked (a session whose s is not known yet)."""
         limit = self.settings.max_sessions
         if len(self.engine.sessions) >= limit:
-            raise ApiError(429, f"the server is at capacity ({limit} sessions)")
+            raise ApiError(429, f"the server is at capacity ({limit} sessions, TEDI_MAX_SESSIONS)")
+        engine = self.engine
+        candidates = sorted(engine.samplers) if wanted == "auto" else [wanted]
+        if wanted is None or not self.settings.capacity_budget:
+            return None if wanted is None else candidates[0]
+        placed = engine.capacity.place(engine.load(), rows, candidates)
+        if placed is None:
+            raise self.full(rows)
+        return placed
+
+    def within_capacity(self, session: Session, change: Callable[[], T]) -> T:
+        """Under the engine lock: `change` to the session's stream, undone with a 429 if it
+        adds a network row (labels given guidance) that the capacity cannot carry."""
+        engine = self.engine
+        rows, saved, auto = engine.rows(session.stream), session.stream.save(), session.auto_gait
+        out = change()
+        grown = engine.rows(session.stream)
+        if (
+            grown > rows
+            and self.settings.capacity_budget
+            and not engine.capacity.holds(engine.load())
+        ):
+            session.stream.restore(saved)
+            session.auto_gait = auto
+            raise self.full(grown)
+        return out
+
+    def full(self, rows: int) -> ApiError:
+        """The 429 of a session the engine's capacity cannot take, saying what it can."""
+        engine, fps = self.engine, self.model.config.fps
+        alone = ", ".join(
+            f"{engine.capacity.sessions_at(s, rows)} at s = {s}" for s in sorted(engine.samplers)
+        )
+        kind = "labelled sessions with guidance (2 network rows each)" if rows > 1 else "sessions"
+        self.metrics.refused.inc()
+        used = 1 - engine.capacity.headroom(engine.load())
+        return ApiError(
+            429,
+            f"at capacity: this machine streams {alone} {kind} at {fps:g} fps, and "
+            f"{len(engine.sessions)} live sessions use {used:.0%} "
+            'of it; retry later, or ask for frames_per_step "auto"',
+            capacity=self.capacity_figures(rows),
+        )
+
+    def capacity_line(self) -> str:
+        """The start-up line: the CPU, the backend, and what the engine measured it holds."""
+        engine, fps = self.engine, self.model.config.fps
+        what = f"{describe_cpu()}, backend {engine.backend}, {engine.precision}"
+        figures = self.capacity_figures()
+        if not figures:
+            return f"{what}; no capacity check (TEDI_CAPACITY_BUDGET=0): TEDI_MAX_SESSIONS bounds"
+        held = ", ".join(f"{n} at s = {s}" for s, n in figures.items())
+        return (
+            f"{what}; capacity at {fps:g} fps: {held} (unlabelled sessions; a labelled one "
+            f"with guidance counts twice), at most {self.settings.max_sessions} (TEDI_MAX_SESSIONS)"
+        )
+
+    def capacity_figures(self, rows: int = 1) -> dict[str, int]:
+        """Sessions of `rows` rows each s holds alone at the model's fps ({} if uncalibrated)."""
+        engine = self.engine
+        if not engine.capacity.calibrated:
+            return {}
+        return {str(s): engine.capacity.sessions_at(s, rows) for s in sorted(engine.samplers)}
 
     async def motion(self, given: MotionInput, max_frames: int, what: str) -> tuple[Primer, str]:
         """A primer's or guide's features and display name, read in a worker thread."""
@@ -112,35 +182,41 @@ class ServerState:
         except ValueError as err:  # a primer the sampler cannot start from
             raise ApiError(422, f"primer refused: {err}") from err
 
+    def rows_for(self, body: CreateSession) -> int:
+        """Network rows a session created with `body` takes per step (Engine.rows)."""
+        w = self.model.advice.guidance if body.guidance is None else body.guidance
+        return network_rows(self.engine.conditioned, bool(body.action or body.style), w)
+
     async def start(self, body: CreateSession, session_id: str) -> Session:
-        """A new session from a cold start or a primer, from the pool when it can be."""
+        """A new session from a cold start or a primer, from the pool when it can be; its
+        frames per step is placed by the capacity (check_capacity) first."""
         engine, fps = self.engine, self.model.config.fps
-        if body.frames_per_step not in engine.samplers:
+        if body.frames_per_step != "auto" and body.frames_per_step not in engine.samplers:
             raise ApiError(
                 422,
                 f"frames_per_step must be one of {sorted(engine.samplers)} "
-                f"(as trained), got {body.frames_per_step}",
+                f'(as trained) or "auto", got {body.frames_per_step}',
             )
-        seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
         ids = labels.start_labels(self.model, body.action, body.style, body.guidance)
+        s = self.check_capacity(body.frames_per_step, self.rows_for(body))
+        assert s is not None
+        seed = body.seed if body.seed is not None else secrets.randbelow(2**63)
         primer, name = None, None
         if body.primer is not None:
             primer, name = await self.motion(body.primer, self.settings.max_primer_frames, "primer")
         pooled = (
-            engine.take_warm(body.frames_per_step, ids, body.guidance)
+            engine.take_warm(s, ids, body.guidance)
             if body.seed is None and primer is None
             else None
         )
         if pooled is not None:
             seed, stream, controller = pooled
         else:
-            stream, controller = self.new_stream(
-                seed, body.frames_per_step, primer, ids, body.guidance
-            )
+            stream, controller = self.new_stream(seed, s, primer, ids, body.guidance)
         session = Session(
             session_id,
             seed,
-            body.frames_per_step,
+            s,
             fps,
             stream,
             controller,
@@ -167,6 +243,11 @@ class ServerState:
         return session
 
     def add(self, session: Session) -> SessionCreated:
+        """Put a new session into the engine: 429 if it no longer fits (other sessions were
+        added since its check), checked and added with no await between, on the event loop."""
+        rows = self.engine.rows(session.stream)
+        if self.settings.capacity_budget and not self.engine.fits(session.s, rows):
+            raise self.full(rows)
         self.engine.add(session)
         self.metrics.sessions.set(len(self.engine.sessions))
         self.metrics.sessions_created.inc()
@@ -201,18 +282,29 @@ class ServerState:
 
     # -- the server ---------------------------------------------------------------------------
     def health(self) -> Health:
-        ok = self.engine.alive()
+        engine = self.engine
+        ok = engine.alive()
         return Health(
             status="draining" if self.draining else "ok" if ok else "degraded",
-            sessions=len(self.engine.sessions),
+            sessions=len(engine.sessions),
             model_step=self.model.step,
-            device=str(self.engine.device),
+            device=str(engine.device),
+            backend=engine.backend,
+            precision=engine.precision,
+            capacity=self.capacity_figures(),
+            headroom=engine.capacity.headroom(engine.load())
+            if engine.capacity.calibrated
+            else None,
         )
 
     def refresh_metrics(self) -> None:
         """Set the gauges read from the sessions (just before the metrics are rendered)."""
         live = list(self.engine.sessions.values())
         self.metrics.sessions.set(len(live))
+        for s, count in self.capacity_figures().items():
+            self.metrics.capacity.labels(frames_per_step=s).set(count)
+        if self.engine.capacity.calibrated:
+            self.metrics.headroom.set(self.engine.capacity.headroom(self.engine.load(live)))
         self.metrics.lookahead.set(sum(x.lookahead() for x in live))
         lags = [x.next_seq - c.cursor for x in live for c in list(x.clients.values())]
         self.metrics.client_lag.set(max(lags, default=0))

@@ -154,7 +154,10 @@ async def set_labels(state: StateDep, session: SessionDep, body: LabelsInput) ->
     """Change the action, style or guidance (labels.py): fully in force from `frame`."""
     change = labels.Change.parse(labels.vocabulary(state.model), body)
     sampler = state.engine.samplers[session.s]
-    out = await state.run_on(session, lambda: labels.apply(session, sampler, change))
+    out = await state.run_on(
+        session,
+        lambda: state.within_capacity(session, lambda: labels.apply(session, sampler, change)),
+    )
     state.metrics.label_changes.inc()
     return out
 

@@ -15,7 +15,8 @@ import numpy as np
 from torch import Tensor
 
 from tedi_core.model.checkpoint import TediModel
-from tedi_core.sampling.sampler import Precision, RollingSampler
+from tedi_core.model.onnx import OnnxNetwork
+from tedi_core.sampling.sampler import Backend, Precision, RollingSampler
 
 
 @dataclass(frozen=True)
@@ -37,18 +38,22 @@ def bench_sampler(
     precision: Precision = "float32",
     labels: Tensor | None = None,
     guidance: float | None = None,
-    traced: bool = False,
+    backend: Backend = "torch",
+    threads: int = 1,
 ) -> list[SamplerBenchRow]:
     """Seconds per step of `streams` streams; `labels` (2,) ids and `guidance` as in
     RollingSampler.start (a conditioned model's streams at w != 1 cost two network rows);
-    `traced` runs the network as a TorchScript trace, as the server does
-    (tedi_core/model/traced.py)."""
+    `backend` "onnx" runs the network's passes in ONNX Runtime with `threads` intra-op threads,
+    as the server does (tedi_core/model/onnx.py); "torch" runs it eagerly with torch's threads."""
     if steps < 1 or any(b < 1 for b in streams):
         raise ValueError("steps and stream counts must be positive")
     rows = []
     device = next(model.network.parameters()).device  # where load_model put it
+    shared: Backend | OnnxNetwork = backend
+    if backend == "onnx":
+        shared = OnnxNetwork(model.network, model.config.window, threads=threads)
     for s in frames_per_step or model.config.frames_per_step:
-        sampler = RollingSampler(model, s, device=device, precision=precision, traced=traced)
+        sampler = RollingSampler(model, s, device=device, precision=precision, backend=shared)
         for b in streams:
             batch = [sampler.start(seed, labels=labels, guidance=guidance) for seed in range(b)]
             for _ in range(sampler.warmup_steps(batch[0]) + 2):

@@ -24,7 +24,7 @@ from tedi_core.bench.model import (
 )
 from tedi_core.bench.sampler import bench_sampler, rows_to_dicts
 from tedi_core.model.checkpoint import CheckpointError, load_model
-from tedi_core.sampling.sampler import PRECISIONS
+from tedi_core.sampling.sampler import BACKENDS, PRECISIONS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,6 +111,13 @@ def _add_sampler(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         default="float32",
         help="the network's arithmetic (default float32; bfloat16 runs it under autocast)",
     )
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="torch",
+        help="what runs the network: torch (eager, default) or onnx (ONNX Runtime with "
+        "--threads intra-op threads, 1 if unset), as tedi-serve's TEDI_BACKEND",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(run=_run_sampler)
 
@@ -123,7 +130,7 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "session, inter-arrival gaps, lost and duplicated frames, time to first frame, server "
         "CPU, server RSS idle and with N sessions), then five rounds of the raw batched sampler "
         "for N streams against N as-fast-as-possible clients (the server's frames/s against the "
-        "raw sampler's: its overhead). TEDI_DEVICE, TEDI_PRECISION and TEDI_TRACE set the "
+        "raw sampler's: its overhead). TEDI_DEVICE, TEDI_PRECISION and TEDI_BACKEND set the "
         "server and the raw sampler alike, as for tedi-serve.",
     )
     p.add_argument("--sessions", type=int, default=8, help="concurrent sessions (default 8)")
@@ -363,11 +370,14 @@ def _run_sampler(args: argparse.Namespace) -> int:
         args.steps,
         on_row=lambda r: print(f"measured {r}", file=sys.stderr, flush=True),
         precision=args.precision,
+        backend=args.backend,
+        threads=args.threads or 1,
     )
     if args.json:
         report = {
-            "threads": torch.get_num_threads(),
+            "threads": torch.get_num_threads() if args.backend == "torch" else args.threads or 1,
             "precision": args.precision,
+            "backend": args.backend,
             "results": rows_to_dicts(rows),
         }
         print(json.dumps(report, indent=2))

@@ -39,11 +39,12 @@ differ from float32 ones in the last bits, and may depend on the batch a
 stream shares (the kernels block by batch size), so only float32 keeps a stream bit-identical
 alone and in any batch, and across servers for snapshots.
 
-Tracing. `traced=True` runs the network's steady and guided passes as a TorchScript trace
-(tedi_core/model/traced.py): the same x0 (bit for bit in float32), but the whole forward pass
-runs with the GIL released, so a server's other threads no longer stall the engine between
-kernels. `traced` may also be a TracedNetwork of the model's network: samplers of several
-frames-per-step then share it and its traces (they call it with the same shapes).
+Backend. `backend="onnx"` runs the network's steady and guided passes in ONNX Runtime
+(tedi_core/model/onnx.py): the same x0 within float32 rounding, faster on a CPU, and the whole
+forward pass runs with the GIL released, so a server's other threads no longer stall the engine
+between kernels. Warm-up steps, bfloat16 and GPU tensors run the eager network. `backend` may
+also be an OnnxNetwork of the model's network: samplers of several frames-per-step then share
+its session (they call it with the same shapes).
 
 Labels. With a conditioned model every buffer position carries an action id and a style id
 (Stream.labels (2, K); 0 is "no label", tedi_core/data/labels.py). A frame gets its labels when
@@ -99,9 +100,9 @@ from tedi_core.model.advice import check_guidance
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.model.denoiser import Denoiser
 from tedi_core.model.gaits import gaits_of
+from tedi_core.model.onnx import OnnxNetwork
 from tedi_core.model.rootframe import heading_frame
 from tedi_core.model.schedule import NoiseSchedule, staircase
-from tedi_core.model.traced import TracedNetwork
 from tedi_core.model.unet import LevelConditioning, Unet1D
 from tedi_core.sampling.command import Steering
 from tedi_core.sampling.stream import Stream
@@ -110,6 +111,8 @@ DEFAULT_MARGIN = 5
 COMMAND_LEAD = 1  # a command answers from the frame after the next one out (command.py)
 Precision = Literal["float32", "bfloat16"]
 PRECISIONS: tuple[Precision, ...] = ("float32", "bfloat16")
+Backend = Literal["torch", "onnx"]
+BACKENDS: tuple[Backend, ...] = ("torch", "onnx")
 CONDITIONING_CACHE = 64  # label patterns whose staircase conditioning is kept (~0.9 MB each)
 
 
@@ -136,7 +139,7 @@ class RollingSampler:
         smoothing_cutoff: float | None = None,
         precision: Precision = "float32",
         guidance: float | None = None,
-        traced: bool | TracedNetwork = False,
+        backend: Backend | OnnxNetwork = "torch",
     ) -> None:
         if frames_per_step not in model.config.frames_per_step:
             raise ValueError(
@@ -155,13 +158,19 @@ class RollingSampler:
         self.steady_cond = self.network.embed_levels(self.stairs[None])  # computed once
         self.conditioned = model.config.unet.conditioned
         self._label_conds: OrderedDict[bytes, LevelConditioning] = OrderedDict()
-        # the network as a TorchScript trace (model/traced.py); a test's module runs eagerly
-        if isinstance(traced, TracedNetwork) and traced.network is not self.network:
-            raise ValueError("a shared TracedNetwork must wrap this model's network")
-        self.traced = bool(traced) and isinstance(self.network, Unet1D)
-        net: nn.Module = self.network
-        if self.traced:
-            net = traced if isinstance(traced, TracedNetwork) else TracedNetwork(self.network)
+        # the network in ONNX Runtime (model/onnx.py); a test's module runs eagerly
+        if isinstance(backend, OnnxNetwork):
+            if backend.network is not self.network:
+                raise ValueError("a shared OnnxNetwork must wrap this model's network")
+        elif backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.onnx: OnnxNetwork | None = None
+        if backend != "torch" and isinstance(self.network, Unet1D):
+            self.onnx = (
+                backend if isinstance(backend, OnnxNetwork) else OnnxNetwork(self.network, self.k)
+            )
+        self.backend: Backend = "torch" if self.onnx is None else "onnx"
+        net: nn.Module = self.network if self.onnx is None else self.onnx
         self.denoiser = Denoiser(
             net,
             self.schedule,
@@ -437,10 +446,8 @@ class RollingSampler:
     # -- stepping ---------------------------------------------------------------------------
     @torch.inference_mode()
     def prepare(self) -> None:
-        """Make a traced sampler's trace now, so that the first stream's first step does not
-        pay for it; nothing for an eager sampler."""
-        if not self.traced:
-            return
+        """Run one steady pass now, so that the first stream's first step does not pay for the
+        backend's first call (ONNX Runtime allocates its buffers then)."""
         x = torch.zeros(1, self.channels, self.k, device=self.device)
         with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
             self.denoiser(x, self.stairs[None], cond=self.steady_cond)
@@ -453,15 +460,15 @@ class RollingSampler:
         x = torch.stack([st.buffer for st in streams])  # (B, C, K)
         levels = torch.stack([st.levels for st in streams])  # (B, K)
         at_stairs = torch.all(levels == self.stairs, dim=1, keepdim=True)  # (B, 1) streaming
-        steady = bool(at_stairs.all())
-        # streaming streams share the cached staircase embedding; warm-up ones need their own
-        with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
-            if self.conditioned:
-                x0 = self._guided(x, levels, streams, steady)
-            elif steady:
-                x0 = self.denoiser(x, self.stairs[None], cond=self.steady_cond)
-            else:
-                x0 = self.denoiser(x, levels)
+        rows = at_stairs[:, 0].tolist()
+        if all(rows) or not any(rows):
+            x0 = self._predict(x, levels, streams, all(rows))
+        else:  # streaming and warming streams apart: a stream's pass never depends on the others'
+            x0 = torch.empty_like(x)
+            for steady in (True, False):
+                idx = [b for b, r in enumerate(rows) if r == steady]
+                part = self._predict(x[idx], levels[idx], [streams[b] for b in idx], steady)
+                x0[idx] = part.float()
         x0 = self._inpaint(x0.float(), streams)
         # while warming up a position stops at its staircase level; once there, all move s down
         floor = torch.where(at_stairs, torch.full_like(levels, -1), self.stairs.expand_as(levels))
@@ -481,6 +488,16 @@ class RollingSampler:
         stepped = self.schedule.step(x0, x, levels, safe_target, noise)
         x_next = torch.where(moving[:, None, :], stepped, x)
         return [self._advance(st, x_next[b], target[b], x0[b]) for b, st in enumerate(streams)]
+
+    def _predict(self, x: Tensor, levels: Tensor, streams: list[Stream], steady: bool) -> Tensor:
+        """x0 (B, C, K) of streams all streaming (`steady`: the cached staircase conditioning,
+        the backend's pass) or all warming up (their own levels, the eager network)."""
+        with torch.autocast(self.device.type, torch.bfloat16, self.precision == "bfloat16"):
+            if self.conditioned:
+                return self._guided(x, levels, streams, steady)
+            if steady:
+                return self.denoiser(x, self.stairs[None], cond=self.steady_cond)
+            return self.denoiser(x, levels)
 
     def _guided(self, x: Tensor, levels: Tensor, streams: list[Stream], steady: bool) -> Tensor:
         """x0 (B, C, K) of a conditioned model: labelled rows, then the unlabelled passes that

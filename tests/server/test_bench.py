@@ -32,7 +32,7 @@ def test_a_short_server_bench_reports_memory_against_sessions(tmp_path: Path) ->
     path = save_model(tiny_model(), tmp_path / "tiny.pt")
     report = bench_server(2, 0.5, path, threads=1, fast_seconds=0.5, log=lambda _: None)
     assert report["lost"] == 0 and report["duplicated"] == 0
-    assert report["traced"] is True  # TEDI_TRACE's default, in the server and the raw sampler
+    assert report["backend"] == "onnx"  # TEDI_BACKEND auto on a float32 CPU: server and raw sampler
     assert len(report["overhead_rounds"]) == 5
     assert (
         min(report["overhead_rounds"]) <= report["overhead_ratio"] <= max(report["overhead_rounds"])
