@@ -1,5 +1,10 @@
 """`tedi-bench server`: a real server process and N WebSocket clients on loopback.
 
+A creation the server refuses at capacity (429, server/capacity.py) is counted with how fast
+it was answered, not as a failure: with `burst`, N sessions are asked for at once to see the
+admission at work (the admitted ones must keep real time, the refused be told at once);
+without it every session must be admitted.
+
 Phases, in one run:
 1. realtime: N clients create a session each at once and read `pace=realtime` for S seconds:
    delivered fps per session, inter-arrival gaps, lost and duplicated frames, time from
@@ -55,7 +60,8 @@ STEER_SWITCH_S = 3.0  # seconds between a steering client's walk and run
 TARGETS = {  # bounds of report["targets"] (bench/README.md, `targets`)
     "gap_ms_p99": 50.0,
     "first_frame_ms_p50": 200.0,
-    "overhead_ratio": 0.10,
+    "overhead_ratio": 0.05,
+    "refused_ms_max": 100.0,
 }
 
 
@@ -66,6 +72,7 @@ class ClientLog:
     seqs: list[int] = field(default_factory=list)
     error: str | None = None
     commands: int = 0  # control messages sent
+    refused_ms: float | None = None  # the creation was answered 429 (at capacity) this fast
 
 
 def rss_mb(pid: int) -> float | None:
@@ -133,6 +140,9 @@ async def _client(
             if seed is not None:  # a seeded session warms from scratch (no warm pool)
                 body["seed"] = seed
             r = await http.post("/sessions", json=body)
+            if r.status_code == 429:  # at capacity (capacity.py): counted, not an error
+                log.refused_ms = (time.perf_counter() - log.created) * 1e3
+                return
             r.raise_for_status()
             made = r.json()
             stream = f"{ws_url}{made['stream']}?token={made['token']}&pace={pace}"
@@ -241,6 +251,7 @@ def bench_server(
     action: str | None = None,
     guidance: float | None = None,
     steer_hz: float | None = None,
+    burst: bool = False,
 ) -> dict[str, Any]:
     """Clients create their sessions as a game would, with no seed (so from the server's warm
     pool, engine.py), or with `seeded` each with its own seed (warmed from scratch); with
@@ -268,6 +279,12 @@ def bench_server(
     errors = [x.error for x in realtime + [y for logs in fast for y in logs] if x.error]
     if errors:
         raise RuntimeError(f"{len(errors)} clients failed, first: {errors[0]}")
+    refused = [x.refused_ms for x in realtime if x.refused_ms is not None]
+    if any(x.refused_ms is not None for logs in fast for x in logs):
+        raise RuntimeError("the server refused a fast-phase session at capacity")
+    realtime = [x for x in realtime if x.refused_ms is None]
+    if not realtime:
+        raise RuntimeError(f"the server refused every one of {sessions} sessions at capacity")
     fps = [
         (len(x.arrivals) - 1) / (x.arrivals[-1] - x.arrivals[0])
         for x in realtime
@@ -287,6 +304,11 @@ def bench_server(
     overhead = 1 - fast_total / raw_total
     report: dict[str, Any] = {
         "sessions": sessions,
+        "burst": burst,
+        "admitted": len(realtime),
+        "refused": len(refused),
+        "refused_ms_p50": round(statistics.median(refused), 1) if refused else None,
+        "refused_ms_max": round(max(refused), 1) if refused else None,
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
@@ -321,8 +343,11 @@ def bench_server(
         "gap_ms_p99 < 50": float(np.percentile(gaps, 99)) < TARGETS["gap_ms_p99"],
         "lost == 0": lost == 0,
         "first_frame_ms_p50 < 200": statistics.median(first) < TARGETS["first_frame_ms_p50"],
-        "overhead_ratio < 0.10": overhead < TARGETS["overhead_ratio"],
+        "overhead_ratio < 0.05": overhead < TARGETS["overhead_ratio"],
+        "refused answered in < 100 ms": max(refused, default=0.0) < TARGETS["refused_ms_max"],
     }
+    if not burst:
+        report["targets"]["every session admitted"] = not refused
     return report
 
 
@@ -356,7 +381,7 @@ def _measure(
     model = load_model(checkpoint, device=settings.device)
     ids = model.config.vocabulary.encode(labels["action"]) if "action" in labels else None
 
-    def raw_fps() -> float:
+    def raw_fps(sessions: int) -> float:
         rows = bench_sampler(
             model,
             [sessions],
@@ -371,7 +396,7 @@ def _measure(
         return rows[0].frames_per_s_total
 
     log(f"realtime phase: {sessions} sessions for {seconds:g} s")
-    _wait_idle(pid)  # a server that has just started is still tracing and filling its pool
+    _wait_idle(pid)  # a server that has just started is still calibrating and filling its pool
     cpu0, t0 = cpu_seconds(pid), time.perf_counter()
     with PeakRss(pid) as peak:
         realtime = asyncio.run(
@@ -379,12 +404,13 @@ def _measure(
         )
     cpu1, t1 = cpu_seconds(pid), time.perf_counter()
     cpu = None if cpu0 is None or cpu1 is None else 100 * (cpu1 - cpu0) / (t1 - t0)
+    admitted = sum(x.refused_ms is None for x in realtime)  # the overhead at what was admitted
     raw, fast = [], []
     for r in range(ROUNDS):
-        log(f"overhead round {r + 1}/{ROUNDS}: raw sampler, then {sessions} fast sessions")
+        log(f"overhead round {r + 1}/{ROUNDS}: raw sampler, then {admitted} fast sessions")
         _wait_idle(pid)  # the server refills its warm pool after each phase: not during raw
-        raw.append(raw_fps())
+        raw.append(raw_fps(max(1, admitted)))
         fast.append(
-            asyncio.run(_phase(url, sessions, "fast", fast_seconds / ROUNDS, s, seeded, labels))
+            asyncio.run(_phase(url, admitted, "fast", fast_seconds / ROUNDS, s, seeded, labels))
         )
     return raw, realtime, fast, cpu, (idle_rss, peak.peak)

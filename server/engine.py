@@ -101,12 +101,18 @@ class Engine:
         network = model.network.to(self.device)
         shared: Backend | OnnxNetwork = backend
         if backend == "onnx" and isinstance(network, Unet1D):  # a test's module runs eagerly
-            shared = OnnxNetwork(network, model.config.window, threads=max(1, threads))
+            try:
+                shared = OnnxNetwork(network, model.config.window, threads=max(1, threads))
+            except Exception:  # any failure of the exporter: serve in torch rather than not at all
+                log.warning(
+                    "the ONNX backend failed to start; the network runs in torch", exc_info=True
+                )
+                shared = "torch"
         self.samplers = {
             s: RollingSampler(model, s, device=self.device, precision=precision, backend=shared)
             for s in model.config.frames_per_step
         }
-        self.backend = backend if isinstance(shared, OnnxNetwork) or backend == "torch" else "torch"
+        self.backend: Backend = "onnx" if isinstance(shared, OnnxNetwork) else "torch"
         self.precision = precision
         k = model.config.window
         self.warmup_stride = {  # levels per warm-up step so a start takes `warmup_steps` passes

@@ -168,6 +168,13 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="every realtime client also steers its session over the WebSocket this many "
         "times a second (a turning stick, walk and run in turn every 3 s)",
     )
+    p.add_argument(
+        "--burst",
+        action="store_true",
+        help="the --sessions creations are a burst past the server's capacity: the ones it "
+        "refuses (429) are counted with how fast they were answered, the admitted ones measured "
+        "as usual (without it, a refusal fails the 'every session admitted' target)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_run_server)
 
@@ -350,6 +357,7 @@ def _run_server(args: argparse.Namespace) -> int:
         action=args.action,
         guidance=args.guidance,
         steer_hz=args.steer_hz,
+        burst=args.burst,
     )
     if args.json:
         print(json.dumps(report, indent=2))

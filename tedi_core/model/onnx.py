@@ -16,13 +16,13 @@ kernel they may depend on the batch size; on one batch they are the same run to 
 
 The graph is exported from the network when an OnnxNetwork is made (torch.onnx, about 10 s on
 two cores) and cached on disk under the digest of the network's weights and shape
-(`cache_dir()`: TEDI_ONNX_CACHE, else ~/.cache/tedi/onnx), so a server starts from the cache
-the second time. The graph is for the network's weights at that moment: make a new OnnxNetwork
-after training them.
+(`cache_dir()`: onnx/ under TEDI_CACHE_DIR, else ~/.cache/tedi-stream; a temporary folder
+where that cannot be written), so a server starts from the cache the second time. The graph is
+for the network's weights at that moment: make a new OnnxNetwork after training them.
 
-`export_denoiser` writes the other graph this project ships, for engines without torch: the
-whole x0 estimate (network, target parametrisation and heading frame) from the buffer, its
-levels and its labels (tedi_core/export.py, docs/in-engine.md).
+Engines without torch get another graph, the whole x0 estimate (network, target
+parametrisation and heading frame) from the buffer, its levels and its labels
+(tedi_core/portable/, docs/in-engine.md); it is exported with `export_graph` too.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from tedi_core.data.dataset import default_cache_dir
 from tedi_core.model.unet import LevelConditioning, Unet1D
 
 log = logging.getLogger("tedi_core.model.onnx")
@@ -52,9 +53,9 @@ FILM_CACHE = 8  # film sets expanded to a batch, kept for the next steps
 
 
 def cache_dir() -> Path:
-    """Where exported graphs are kept: $TEDI_ONNX_CACHE, else ~/.cache/tedi/onnx."""
-    env = os.environ.get("TEDI_ONNX_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "tedi" / "onnx"
+    """Where exported graphs are kept: onnx/ in the project's cache ($TEDI_CACHE_DIR, else
+    ~/.cache/tedi-stream)."""
+    return default_cache_dir() / "onnx"
 
 
 def network_digest(network: nn.Module, *extra: object) -> str:
@@ -87,6 +88,7 @@ def _write_atomically(path: Path, write: Any) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, 0o644)  # mkstemp's file is the owner's alone; the result is not secret
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -102,7 +104,14 @@ def export_graph(module: nn.Module, args: tuple[Any, ...], path: Path, **kwargs:
             warnings.simplefilter("ignore")  # the exporter's deprecation and tracer chatter
             logging.getLogger("torch.onnx").setLevel(logging.ERROR)
             torch.onnx.export(
-                module, args, str(tmp), dynamo=True, opset_version=OPSET, verbose=False, **kwargs
+                module,
+                args,
+                str(tmp),
+                dynamo=True,
+                opset_version=OPSET,
+                verbose=False,
+                external_data=False,  # one self-contained file: the weights are a few MB
+                **kwargs,
             )
 
     _write_atomically(path, write)
@@ -168,11 +177,19 @@ class OnnxNetwork(nn.Module):
 
         self.network = network
         self.num_frames = num_frames
-        digest = network_digest(network, num_frames, OPSET, torch.__version__)
-        self.path = Path(cache_dir() if cache is None else cache) / f"network-{digest}.onnx"
+        name = f"network-{network_digest(network, num_frames, OPSET, torch.__version__)}.onnx"
+        self.path = Path(cache_dir() if cache is None else cache) / name
         if not self.path.exists():
             log.info("exporting the network to ONNX (%s)", self.path)
-            export_network(network, num_frames, self.path)
+            try:
+                export_network(network, num_frames, self.path)
+            except OSError as err:  # a read-only home: the graph lives for this process only
+                self.path = Path(tempfile.gettempdir()) / "tedi-onnx" / name
+                log.warning(
+                    "cannot write %s (%s); exporting to %s", self.path.parent, err, self.path
+                )
+                if not self.path.exists():
+                    export_network(network, num_frames, self.path)
         self.session = ort.InferenceSession(
             str(self.path), session_options(threads), providers=["CPUExecutionProvider"]
         )

@@ -328,7 +328,7 @@ class Unet1D(nn.Module):
             if not size:
                 continue
             ids = labels[:, row]  # (B, K)
-            if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) > size):
+            if _checkable(ids) and (int(ids.min()) < 0 or int(ids.max()) > size):
                 raise ValueError(
                     f"label ids of row {row} must lie in [0, {size}], "
                     f"got [{int(ids.min())}, {int(ids.max())}]"
@@ -396,10 +396,16 @@ class Unet1D(nn.Module):
             raise ValueError(
                 f"levels must be an integer tensor (B, K), got {levels.dtype} {tuple(levels.shape)}"
             )
-        if levels.numel() and (int(levels.min()) < 0 or int(levels.max()) >= t):
+        if _checkable(levels) and (int(levels.min()) < 0 or int(levels.max()) >= t):
             raise ValueError(
                 f"levels must lie in [0, {t}), got [{int(levels.min())}, {int(levels.max())}]"
             )
+
+
+def _checkable(ids: Tensor) -> bool:
+    """Whether integer inputs can be range-checked: not while torch.export traces the network
+    (an ONNX graph, tedi_core/portable/export.py), where their values are symbolic."""
+    return bool(ids.numel()) and not torch.compiler.is_exporting()
 
 
 class _Upsample(nn.Module):

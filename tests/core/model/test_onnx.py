@@ -72,7 +72,7 @@ def test_the_graph_is_cached_by_the_weights(cache: Path) -> None:
     with torch.no_grad():
         next(other.parameters()).add_(1.0)
     assert network_digest(other, K) != network_digest(net, K)
-    assert not list(cache.glob("*.part"))  # written atomically: no half file left
+    assert all(p.suffix == ".onnx" for p in cache.iterdir())  # one file each, no half file left
 
 
 def test_an_onnx_sampler_gives_the_eager_streams(cache: Path) -> None:
