@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import onnxruntime as ort
@@ -31,7 +32,7 @@ def test_export_writes_the_graph_and_the_sidecar(
 
 
 def test_a_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
-    script = shutil.which("tedi-export")
+    script = shutil.which("tedi-export", path=str(Path(sys.executable).parent))  # the venv's bin
     assert script is not None, "pip install -e . installs the tedi-export script"
     missing = tmp_path / "nope.pt"
     run = subprocess.run(
