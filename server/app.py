@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
@@ -39,8 +40,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
     settings = settings or Settings()
     if settings.max_lag_s > settings.history_s:
         raise ValueError("TEDI_MAX_LAG_S must not exceed TEDI_HISTORY_S")
-    if settings.threads:
-        torch.set_num_threads(settings.threads)
+    torch.set_num_threads(settings.threads or 1)  # auto: one (the event loop needs the GIL)
     state = _state(settings, model or load_model(settings.model, device=settings.device))
     app = FastAPI(
         title="TEDi Stream",
@@ -82,7 +82,7 @@ def _state(settings: Settings, model: TediModel) -> ServerState:
         precision=precision,
         warm_pool=settings.warm_pool,
         backend=backend,
-        threads=settings.threads or torch.get_num_threads(),
+        threads=settings.threads or len(os.sched_getaffinity(0)),  # auto: ONNX Runtime, every core
         capacity_budget=settings.capacity_budget,
     )
     return ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)

@@ -280,8 +280,7 @@ def bench_server(
     if errors:
         raise RuntimeError(f"{len(errors)} clients failed, first: {errors[0]}")
     refused = [x.refused_ms for x in realtime if x.refused_ms is not None]
-    if any(x.refused_ms is not None for logs in fast for x in logs):
-        raise RuntimeError("the server refused a fast-phase session at capacity")
+    fast_refused = sum(x.refused_ms is not None for logs in fast for x in logs)
     realtime = [x for x in realtime if x.refused_ms is None]
     if not realtime:
         raise RuntimeError(f"the server refused every one of {sessions} sessions at capacity")
@@ -309,6 +308,7 @@ def bench_server(
         "refused": len(refused),
         "refused_ms_p50": round(statistics.median(refused), 1) if refused else None,
         "refused_ms_max": round(max(refused), 1) if refused else None,
+        "fast_phase_refused": fast_refused,  # the overhead rounds' sessions refused at capacity
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
@@ -347,7 +347,7 @@ def bench_server(
         "refused answered in < 100 ms": max(refused, default=0.0) < TARGETS["refused_ms_max"],
     }
     if not burst:
-        report["targets"]["every session admitted"] = not refused
+        report["targets"]["every session admitted"] = not refused and not fast_refused
     return report
 
 
@@ -377,7 +377,8 @@ def _measure(
     log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB)")
     import torch  # the raw phases run here, with the server's thread count
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(threads or 1)  # 0: as the server's auto (app.py)
+    network_threads = threads or len(os.sched_getaffinity(0))
     model = load_model(checkpoint, device=settings.device)
     ids = model.config.vocabulary.encode(labels["action"]) if "action" in labels else None
 
@@ -391,7 +392,7 @@ def _measure(
             labels=ids,
             guidance=labels.get("guidance"),
             backend=backend,
-            threads=threads,
+            threads=network_threads,
         )
         return rows[0].frames_per_s_total
 

@@ -153,15 +153,24 @@ class Capacity:
         return next((s for s in wanted if self.fits(load, s, rows)), None)
 
     def sessions_at(self, s: int, rows: int = 1, load: Load | None = None) -> int:
-        """How many more sessions of `rows` rows at `s` fit beside `load` (alone: none)."""
+        """How many more sessions of `rows` rows at `s` fit beside `load` (alone: none), by
+        bisection: the bound only grows with every session added."""
         if not self.calibrated or s not in self.steps:
             return 0
-        current = dict(load or {})
-        count = 0
-        while count < 4096 and self.fits(current, s, rows):
-            current[s] = current.get(s, Group()).plus(rows)
-            count += 1
-        return count
+        base = dict(load or {})
+
+        def fit(count: int) -> bool:
+            group = base.get(s, Group())
+            grown = {**base, s: Group(group.sessions + count, group.rows + count * rows)}
+            return self.busy(grown) <= self.budget
+
+        low, high = 0, 1
+        while high <= 4096 and fit(high):
+            low, high = high, high * 2
+        while high - low > 1:  # fit(low), not fit(high)
+            mid = (low + high) // 2
+            low, high = (mid, high) if fit(mid) else (low, mid)
+        return min(low, 4096)
 
     def headroom(self, load: Load) -> float:
         """The share of the budget still free with `load` (0: full; can go below 0)."""

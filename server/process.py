@@ -35,8 +35,8 @@ class ServerProcess:
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {
             **os.environ,
-            "TEDI_THREADS": str(threads),
-            "OMP_NUM_THREADS": str(threads),
+            "TEDI_THREADS": str(threads),  # 0: the server's auto (settings.py)
+            "OMP_NUM_THREADS": str(threads or 1),
             **({"TEDI_MODEL": checkpoint} if checkpoint else {}),
             **(env or {}),
         }

@@ -24,7 +24,11 @@ class Settings(BaseSettings):
         "cuda, cuda:1, ...",
     )
     threads: int = Field(
-        1, ge=0, description="torch CPU threads for the engine (0: torch's own choice)"
+        0,
+        ge=0,
+        description="CPU threads of the network: 0 (auto) gives ONNX Runtime every core this "
+        "process may use and torch one (torch's threads crowd out the event loop; ONNX "
+        "Runtime's do not, docs/reliability.md); N gives both N",
     )
     clips_dir: str | None = Field(
         None, description="extra folder of BVH clips offered by name as primers and guides"

@@ -127,9 +127,8 @@ class ServerState:
     def full(self, rows: int) -> ApiError:
         """The 429 of a session the engine's capacity cannot take, saying what it can."""
         engine, fps = self.engine, self.model.config.fps
-        alone = ", ".join(
-            f"{engine.capacity.sessions_at(s, rows)} at s = {s}" for s in sorted(engine.samplers)
-        )
+        figures = self.capacity_figures(rows)
+        alone = ", ".join(f"{n} at s = {s}" for s, n in figures.items())
         kind = "labelled sessions with guidance (2 network rows each)" if rows > 1 else "sessions"
         self.metrics.refused.inc()
         used = 1 - engine.capacity.headroom(engine.load())
@@ -138,7 +137,7 @@ class ServerState:
             f"at capacity: this machine streams {alone} {kind} at {fps:g} fps, and "
             f"{len(engine.sessions)} live sessions use {used:.0%} "
             'of it; retry later, or ask for frames_per_step "auto"',
-            capacity=self.capacity_figures(rows),
+            capacity=figures,
         )
 
     def capacity_line(self) -> str:

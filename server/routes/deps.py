@@ -1,6 +1,9 @@
 """What the routes depend on: the server's state, a session by its token, and the keys.
 
-Tokens and keys are compared with `hmac.compare_digest`, in constant time.
+Tokens and keys are compared with `hmac.compare_digest`, in constant time. Every dependency
+is `async` although none awaits: FastAPI runs a plain `def` dependency in a worker thread, and
+that hop, with the engine and decoder threads holding the GIL, cost the first requests of a
+burst of creations 100 ms and more each (docs/reliability.md, "Capacity").
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ async def state_of(conn: HTTPConnection) -> ServerState:
 StateDep = Annotated[ServerState, Depends(state_of)]
 
 
-def session_of(
+async def session_of(
     state: StateDep,
     session_id: str,
     authorization: Annotated[str | None, Header(description="Bearer <session token>")] = None,
@@ -55,7 +58,7 @@ SessionDep = Annotated[Session, Depends(session_of)]
 SESSION_ERRORS = (401, 403, 404, 422, 503)
 
 
-def check_api_key(
+async def check_api_key(
     state: StateDep,
     x_api_key: Annotated[str | None, Header(description="needed when TEDI_API_KEY is set")] = None,
 ) -> None:
@@ -68,7 +71,7 @@ def check_api_key(
         raise ApiError(403, "wrong API key")
 
 
-def check_admin_key(
+async def check_admin_key(
     state: StateDep,
     x_admin_key: Annotated[str | None, Header(description="TEDI_ADMIN_KEY")] = None,
 ) -> None:

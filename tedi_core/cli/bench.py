@@ -143,7 +143,13 @@ def _add_server(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "(default 15)",
     )
     p.add_argument("--checkpoint", help="model file (default: the bundled default model)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads of the server (1)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="the network's CPU threads in the server and the raw sampler (TEDI_THREADS; "
+        "default 1; 0: the server's auto, every core for ONNX Runtime and one for torch)",
+    )
     p.add_argument(
         "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
     )
