@@ -27,12 +27,14 @@ RUN useradd --create-home --uid 10001 --user-group --shell /usr/sbin/nologin ted
     && python -m venv /opt/venv \
     && pip install --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"
 
+# The project's dependencies but its own client (clients/python, installed from the source below).
 RUN --mount=type=bind,source=pyproject.toml,target=/tmp/pyproject.toml \
-    python -c "import tomllib; print(chr(10).join(tomllib.load(open('/tmp/pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+    --mount=type=bind,source=clients/python/pyproject.toml,target=/tmp/client.toml \
+    python -c "import tomllib; deps = [d for f in ('/tmp/pyproject.toml', '/tmp/client.toml') for d in tomllib.load(open(f, 'rb'))['project']['dependencies'] if not d.startswith('tedi-stream-client')]; print(chr(10).join(deps))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 
-RUN --mount=type=bind,target=/src,rw pip install --no-deps /src
+RUN --mount=type=bind,target=/src,rw pip install --no-deps /src/clients/python /src
 
 USER 10001:10001
 WORKDIR /home/tedi

@@ -1,6 +1,8 @@
 """TEDi Stream Python client: sessions over REST, frames over a WebSocket, BVH recording.
 
-Needs numpy, httpx, websockets and msgpack only (no torch). The protocol is docs/protocol.md.
+Needs numpy, httpx, websockets and msgpack (and tqdm for the CLI), no torch: it is its own
+distribution, `pip install ./clients/python` (tedi-stream-client). The protocol is
+docs/protocol.md.
 
     from tedi_client import Client, Clip
 
