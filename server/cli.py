@@ -15,6 +15,7 @@ import sys
 import httpx
 import uvicorn
 
+from tedi_core.cli import add_version
 from tedi_server.app import create_app
 from tedi_server.settings import Settings
 
@@ -26,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
         "WebSocket per client for the frames. Options override TEDI_* environment "
         "variables; see the README for every setting and docs/protocol.md for the API.",
     )
+    add_version(parser)
     parser.add_argument("--host", help="address to listen on (TEDI_HOST, default 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port to listen on (TEDI_PORT, default 8000)")
     parser.add_argument("--model", help="checkpoint file (TEDI_MODEL, default: bundled model)")
@@ -91,6 +93,7 @@ def drain_main(argv: list[str] | None = None) -> int:
         "resume through the load balancer and go on with no gap. Prints the report as JSON; "
         "exits 1 if a session could not be moved (it then stays on the drained replica).",
     )
+    add_version(parser)
     parser.add_argument(
         "--from",
         dest="source",

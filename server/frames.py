@@ -4,8 +4,10 @@ A frame is the pose of one instant of a session's stream (docs/protocol.md, "Fra
 
     seq        gap-free sequence number, 0 for the session's first frame
     t          stream time in seconds, seq / fps
-    root       world position (x, y, z) of the skeleton's root joint, the model's units
-    rotations  (J, 4) local rotation of every joint as a unit quaternion (w, x, y, z)
+    root       world position (x, y, z) of the skeleton's root joint, the model's units (a
+               stream may ask for metres: conventions.py)
+    rotations  (J, 4) local rotation of every joint as a unit quaternion (w, x, y, z), or
+               (x, y, z, w) for a stream that asks
     contacts   (4,) foot contact labels in [0, 1]: left heel, left toe, right heel, right toe,
                as generated (they drive the foot lock, which corrects the legs' rotations)
     positions  (J, 3) global joint positions, sent only to clients that ask for them
@@ -35,8 +37,10 @@ from tedi_core.data.rotations import matrix_to_quat
 from tedi_core.data.skeleton import Skeleton, forward_kinematics
 from tedi_core.model.checkpoint import TediModel
 from tedi_core.sampling.footlock import FootLock, held_frames, run_locks
+from tedi_server.conventions import WireConventions
 
 WireFormat = Literal["msgpack", "json"]
+XYZW = [1, 2, 3, 0]  # (w, x, y, z) -> (x, y, z, w)
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,19 +62,23 @@ class Frame:
         _, pos = forward_kinematics(self.skeleton, self.local, self.world_root)
         return pos.float().numpy()
 
-    def message(self, positions: bool) -> dict[str, Any]:
+    def message(self, positions: bool, wire: WireConventions | None = None) -> dict[str, Any]:
+        """The frame's message; `wire` (None: the model's own conventions) scales root and
+        positions to the stream's units and reorders its quaternions."""
+        scale = np.float32(1.0 if wire is None else wire.scale)
+        rotations = self.rotations[:, XYZW] if wire is not None and wire.xyzw else self.rotations
         msg: dict[str, Any] = {
             "type": "frame",
             "seq": self.seq,
             "t": self.t,
-            "root": self.root.tolist(),
-            "rotations": self.rotations.tolist(),
+            "root": (self.root * scale if scale != 1 else self.root).tolist(),
+            "rotations": rotations.tolist(),
             "contacts": self.contacts.tolist(),
         }
         if self.labels is not None:
             msg["action"], msg["style"] = self.labels
         if positions:
-            msg["positions"] = self.positions.tolist()
+            msg["positions"] = (self.positions * scale if scale != 1 else self.positions).tolist()
         return msg
 
 

@@ -250,7 +250,16 @@ class SkeletonOut(BaseModel):
     fps: float
     frames_per_step: list[int]
     contacts: list[str]
+    units: Literal["cm", "m"] = Field(
+        description="of offsets, root and positions: the skeleton's (a stream may ask units=m)"
+    )
     up: Literal["y"] = "y"
+    forward: Literal["z"] = Field("z", description="+Z: the way a heading of 0 faces")
+    handedness: Literal["right"] = "right"
+    quaternion_order: Literal["wxyz"] = Field(
+        "wxyz", description="of frames' rotations (a stream may ask quaternion=xyzw)"
+    )
+    model_hash: str = Field(description="digest of the weights and skeleton, as in the hello")
 
 
 class ClipOut(BaseModel):

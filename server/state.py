@@ -26,6 +26,7 @@ from tedi_core.sampling.sampler import Stream
 from tedi_server import labels, snapshot
 from tedi_server.capacity import network_rows
 from tedi_server.clips import ClipLibrary
+from tedi_server.conventions import Units, model_hash, model_units
 from tedi_server.engine import Engine
 from tedi_server.errors import ApiError
 from tedi_server.hardware import describe_cpu
@@ -51,9 +52,13 @@ class ServerState:
     moving: set[str] = field(default_factory=set)  # ids being handed to another replica
     moved: set[str] = field(default_factory=set)  # ids handed over (their watchers get 1012)
     origins: OriginPolicy = field(init=False)  # who may open a stream (TEDI_ORIGINS)
+    units: Units = field(init=False)  # the model's units (conventions.py)
+    model_hash: str = field(init=False)  # its weights' and skeleton's digest, in every hello
 
     def __post_init__(self) -> None:
         self.origins = OriginPolicy.parse(self.settings.origins)
+        self.units = model_units(self.model)
+        self.model_hash = model_hash(self.model)
 
     def token_ok(self, session: Session, token: str) -> bool:
         return hmac.compare_digest(session.token.encode(), token.encode())

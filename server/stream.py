@@ -1,12 +1,13 @@
 """The frame stream of a session over one WebSocket (docs/protocol.md, "Stream").
 
     WS /sessions/{id}/stream?token=T&format=msgpack|json&positions=false&pace=realtime|fast
-                            &resume=SEQ
+                            &resume=SEQ&units=cm|m&quaternion=wxyz|xyzw
 
 The server sends a "hello" message, then one "frame" message per frame in seq order, with no
 gap: from `resume + 1` when given (the last seq the client saw), else from the session's next
 frame. `pace=realtime` sends each frame at its stream time against the wall clock (a client
 that falls behind gets the late frames at once); `pace=fast` sends as fast as the client reads.
+`units` and `quaternion` convert the frames from the model's conventions (conventions.py).
 Generation follows the leading client (session.py), so a slow reader makes its session wait
 and loses nothing. Close codes are CLOSE_* below.
 
@@ -22,11 +23,13 @@ import asyncio
 import contextlib
 import math
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from fastapi import WebSocket, WebSocketDisconnect
 
 from tedi_server import steering
+from tedi_server.conventions import WireConventions, parse_conventions
 from tedi_server.frames import WireFormat, encode
 from tedi_server.session import Session
 
@@ -44,6 +47,16 @@ CLOSE_GONE = 4410  # the resume seq has left the history (the reason says the ol
 CLOSE_INVALID = 4422  # a bad query parameter (the reason says which)
 CLOSE_FULL = 4429  # the session has TEDI_MAX_CLIENTS_PER_SESSION watchers already
 
+
+@dataclass(frozen=True)
+class Wire:
+    """What one client asked its frames to look like."""
+
+    format: WireFormat
+    positions: bool  # send every joint's global position too
+    conventions: WireConventions  # units and quaternion order
+
+
 BATCH = 64  # frames taken from the ring per wake-up
 OUTBOX = 16  # answers to client messages waiting for the sender at most
 BOOLEANS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
@@ -54,10 +67,12 @@ async def serve_stream(
     state: ServerState,
     session_id: str,
     token: str | None,
-    wire: str,
+    fmt_arg: str,
     positions_arg: str,
     pace: str,
     resume_arg: str | None,
+    units: str | None = None,
+    quaternion: str = "wxyz",
 ) -> None:
     await ws.accept()
     session = state.engine.sessions.get(session_id)
@@ -70,13 +85,18 @@ async def serve_stream(
     if not state.token_ok(session, token):
         await ws.close(CLOSE_FORBIDDEN, "wrong token for this session")
         return
-    if wire not in ("msgpack", "json") or pace not in ("realtime", "fast"):
+    if fmt_arg not in ("msgpack", "json") or pace not in ("realtime", "fast"):
         await ws.close(CLOSE_INVALID, "format must be msgpack or json, pace realtime or fast")
         return
     if positions_arg.lower() not in BOOLEANS:
         await ws.close(CLOSE_INVALID, "positions must be true or false")
         return
     positions = BOOLEANS[positions_arg.lower()]
+    try:
+        wire = parse_conventions(units, quaternion, state.units)
+    except ValueError as err:
+        await ws.close(CLOSE_INVALID, str(err))
+        return
     try:
         resume = None if resume_arg is None else int(resume_arg)
     except ValueError:
@@ -85,7 +105,7 @@ async def serve_stream(
     if len(session.clients) >= state.settings.max_clients_per_session:
         await ws.close(CLOSE_FULL, f"{len(session.clients)} clients watch this session already")
         return
-    fmt: WireFormat = "msgpack" if wire == "msgpack" else "json"
+    fmt: WireFormat = "msgpack" if fmt_arg == "msgpack" else "json"
     # No engine lock here: the event loop would wait out a whole tick for it (a forward pass,
     # tens of ms), and every other request and stream with it. None is needed: the ring only
     # grows at its end (and drops its oldest frames), next_seq only grows, and each is read
@@ -110,7 +130,7 @@ async def serve_stream(
     state.engine.wake()
     outbox: asyncio.Queue[dict[str, object]] = asyncio.Queue(maxsize=OUTBOX)
     sender = asyncio.create_task(
-        _send_frames(ws, state, session, client, fmt, positions, cursor, outbox)
+        _send_frames(ws, state, session, client, Wire(fmt, positions, wire), cursor, outbox)
     )
     reader = asyncio.create_task(_read_incoming(ws, state, session, outbox))
     watchdog = asyncio.create_task(_watch_lag(state, session, client))
@@ -138,13 +158,12 @@ async def _send_frames(
     state: ServerState,
     session: Session,
     client: int,
-    fmt: WireFormat,
-    positions: bool,
+    out: Wire,
     cursor: int,
     outbox: asyncio.Queue[dict[str, object]],
 ) -> None:
-    realtime = session.clients[client].realtime
-    await _send(ws, encode(_hello(session, cursor, fmt, positions), fmt))
+    realtime, fmt = session.clients[client].realtime, out.format
+    await _send(ws, encode(_hello(state, session, cursor, out), fmt))
     # Pacing: frames before the live point (a resume's backlog) go at once; from there on each
     # frame goes at its stream time, counted from when the client reached the live point.
     live = session.live_seq()
@@ -176,7 +195,7 @@ async def _send_frames(
                 delay = clock_start + (frame.seq - live) / session.fps - time.monotonic()
                 if delay > 0:
                     await asyncio.sleep(delay)
-            await _send(ws, encode(frame.message(positions), fmt))
+            await _send(ws, encode(frame.message(out.positions, out.conventions), fmt))
             cursor = frame.seq + 1
             session.clients[client].cursor = cursor
             session.sent_seq = max(session.sent_seq, cursor)
@@ -241,14 +260,17 @@ async def _send(ws: WebSocket, data: bytes | str) -> None:
         await ws.send_text(data)
 
 
-def _hello(session: Session, cursor: int, fmt: str, positions: bool) -> dict[str, object]:
+def _hello(state: ServerState, session: Session, cursor: int, out: Wire) -> dict[str, object]:
     return {
         "type": "hello",
         "session": session.id,
         "fps": session.fps,
         "frames_per_step": session.s,
         "next_seq": cursor,
-        "format": fmt,
-        "positions": positions,
+        "format": out.format,
+        "positions": out.positions,
+        "units": out.conventions.units,
+        "quaternion": out.conventions.quaternion,
+        "model_hash": state.model_hash,
         "protocol": 1,
     }

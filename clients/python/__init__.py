@@ -1,7 +1,7 @@
-"""TEDi Stream Python client: sessions over REST, frames over a WebSocket, BVH recording.
+"""TEDi Stream Python client: sessions over REST, frames over a WebSocket, BVH/glTF recording.
 
-Needs numpy, httpx, websockets and msgpack (and tqdm for the CLI), no torch: it is its own
-distribution, `pip install ./clients/python` (tedi-stream-client). The protocol is
+Needs numpy, httpx, websockets, msgpack and pygltflib (and tqdm for the CLI), no torch: it is
+its own distribution, `pip install ./clients/python` (tedi-stream-client). The protocol is
 docs/protocol.md.
 
     from tedi_client import Client, Clip
@@ -14,10 +14,18 @@ docs/protocol.md.
         for frame in session.frames(count=300):  # Frame: seq, t, root, rotations, contacts
             ...
         session.record("walk.bvh", count=300)
+        session.record("walk.glb", count=300)  # binary glTF instead (by the suffix)
         session.delete()
 
 `AsyncClient` and `AsyncSession` are the same API for asyncio (`async for frame in
 session.frames()`). The command line tool is `tedi-client` (cli.py).
+
+A `.glb` recording (gltf.py, with pygltflib) is glTF 2.0 in metres (the skeleton's units, or
+centimetres when the server does not state them, times 0.01), Y up: a node per joint at its
+rest offset, a skin whose inverse bind matrices undo the rest pose, a tiny marker mesh using
+the skin (importers build an armature only for a used skin), and one animation, keyframe k at
+k / fps, LINEAR: per joint rotations as glTF quaternions (x, y, z, w) and the root joint's
+translation in its parent's frame (the BVH writer's carrier handling, bvh.py).
 """
 
 from tedi_client.bvh import format_bvh, write_bvh
@@ -38,7 +46,9 @@ from tedi_client.errors import (
     Unauthorized,
 )
 from tedi_client.frames import ErrorMessage, Frame, Hello
+from tedi_client.gltf import format_glb, write_glb
 from tedi_client.inputs import KEEP, Clip, Trajectory
+from tedi_client.recording import write_recording
 from tedi_client.records import (
     ClipInfo,
     ControlInfo,
@@ -101,5 +111,8 @@ __all__ = [
     "TrajectorySpan",
     "Unauthorized",
     "format_bvh",
+    "format_glb",
     "write_bvh",
+    "write_glb",
+    "write_recording",
 ]

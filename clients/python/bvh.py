@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tedi_client.frames import Frame
-from tedi_client.records import Skeleton
+from tedi_client.records import Rig, Skeleton
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -70,7 +70,7 @@ def matrix_to_euler_zxy(m: np.ndarray) -> np.ndarray:
     return np.stack([a, b, c], axis=-1)
 
 
-def root_translation(skeleton: Skeleton, rotations: np.ndarray, root: np.ndarray) -> np.ndarray:
+def root_translation(skeleton: Rig, rotations: np.ndarray, root: np.ndarray) -> np.ndarray:
     """(N, 3) the root joint's translation in its parent's frame (see the module doc).
 
     rotations (N, J, 3, 3) local rotations; root (N, 3) the root joint's world position.

@@ -33,11 +33,11 @@ from typing import Any
 
 from tqdm import tqdm
 
-from tedi_client.bvh import write_bvh
 from tedi_client.client import DEFAULT_URL
 from tedi_client.errors import Conflict, TediError
 from tedi_client.frames import ErrorMessage, Frame
 from tedi_client.inputs import KEEP, Clip, Trajectory
+from tedi_client.recording import write_recording
 from tedi_client.records import ControlInfo
 from tedi_client.sync import Client, FrameIterator, Session
 
@@ -147,7 +147,9 @@ def _record_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]
         required=True,
         help="length of the recording in stream time (it takes as long, unless --fast)",
     )
-    p.add_argument("--out", required=True, metavar="FILE.bvh", help="BVH file to write")
+    p.add_argument(
+        "--out", required=True, metavar="FILE.bvh", help="BVH file to write (.glb: binary glTF)"
+    )
     primer = p.add_mutually_exclusive_group()
     primer.add_argument("--primer", metavar="FILE", help="BVH file the stream continues")
     primer.add_argument("--primer-clip", metavar="NAME", help="server clip the stream continues")
@@ -257,7 +259,9 @@ def _drive_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument(
         "--rest", action="store_true", help="send with PUT /control instead of the WebSocket"
     )
-    p.add_argument("--out", metavar="FILE.bvh", help="also record the frames to a BVH file")
+    p.add_argument(
+        "--out", metavar="FILE.bvh", help="also record the frames to a BVH (or .glb) file"
+    )
     p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
     p.add_argument(
         "--token", help="the existing session's token (write --token=T: it may begin with -)"
@@ -313,7 +317,7 @@ def _record(client: Client, args: argparse.Namespace) -> int:
         _steer(session, steering, args.quiet)
         interrupted = _read(session, count, args, frames)
         if frames:
-            write_bvh(args.out, skeleton, frames)
+            write_recording(args.out, skeleton, frames)
     finally:
         if not args.keep:
             _delete_quietly(session)
@@ -668,7 +672,7 @@ def _drive(client: Client, args: argparse.Namespace) -> int:
     try:
         interrupted = _drive_frames(session, script, count, fps, args, frames, sent, units)
         if args.out is not None and frames:
-            write_bvh(args.out, skeleton, frames)
+            write_recording(args.out, skeleton, frames)
     finally:
         if created:
             _delete_quietly(session)

@@ -25,7 +25,6 @@ from urllib.parse import quote
 
 import httpx
 
-from tedi_client.bvh import write_bvh
 from tedi_client.errors import ServerUnreachable, api_error
 from tedi_client.frames import Frame, WireFormat
 from tedi_client.inputs import (
@@ -38,6 +37,7 @@ from tedi_client.inputs import (
     Transition,
     control_body,
 )
+from tedi_client.recording import write_recording
 from tedi_client.records import (
     ClipInfo,
     ControlInfo,
@@ -315,9 +315,10 @@ class AsyncSession:
     async def record(
         self, path: str | os.PathLike[str], count: int, *, pace: Pace = "fast"
     ) -> Sequence[Frame]:
-        """Read `count` frames and write them to a BVH file at `path`; returns the frames."""
+        """Read `count` frames and write them to `path`, a binary glTF file if it ends with
+        .glb, else a BVH file (recording.py); returns the frames."""
         skeleton = await self.client.skeleton()
         async with self.frames(pace=pace, count=count) as stream:
             frames = [frame async for frame in stream]
-        write_bvh(path, skeleton, frames)
+        write_recording(path, skeleton, frames)
         return frames

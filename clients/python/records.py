@@ -7,11 +7,24 @@ server that adds fields does not break an older client.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 GuideState = Literal["scheduled", "playing", "done", "cancelled"]
+
+
+class Rig(Protocol):
+    """What posing needs of a skeleton (this Skeleton and tedi_core's both have it)."""
+
+    @property
+    def names(self) -> tuple[str, ...]: ...
+    @property
+    def parents(self) -> tuple[int, ...]: ...
+    @property
+    def offsets(self) -> np.ndarray: ...  # (J, 3) rest translations in the parent's frame
+    @property
+    def root(self) -> int: ...  # the joint whose world position frames carry
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,6 +42,7 @@ class Skeleton:
     fps: float
     frames_per_step: tuple[int, ...]  # the values sessions may be created with
     contacts: tuple[str, ...]  # the order of a frame's contacts
+    units: str | None = None  # of offsets and root ("cm", "m"); None: the server did not say
 
     @property
     def num_joints(self) -> int:
@@ -45,6 +59,7 @@ class Skeleton:
             fps=float(data["fps"]),
             frames_per_step=tuple(int(s) for s in data["frames_per_step"]),
             contacts=tuple(str(c) for c in data["contacts"]),
+            units=None if data.get("units") is None else str(data["units"]),
         )
 
 

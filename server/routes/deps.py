@@ -4,6 +4,13 @@ Tokens and keys are compared with `hmac.compare_digest`, in constant time. Every
 is `async` although none awaits: FastAPI runs a plain `def` dependency in a worker thread, and
 that hop, with the engine and decoder threads holding the GIL, cost the first requests of a
 burst of creations 100 ms and more each (docs/reliability.md, "Capacity").
+
+The credentials are FastAPI security schemes, so that the OpenAPI schema declares them and
+Swagger's /docs offers "Authorize": the session token as HTTP bearer or the `token` query
+(browsers), and the `X-API-Key` and `X-Admin-Key` headers. The checks stay this module's:
+FastAPI's own schemes take an empty value for none and drop an `Authorization` header that is
+not `Bearer <token>`, where this API answers 403 (a wrong, empty credential) and 401 with its
+own message (docs/protocol.md, "Authentication").
 """
 
 from __future__ import annotations
@@ -11,7 +18,8 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, Header, Query
+from fastapi import Depends, Security
+from fastapi.security import APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
 from tedi_server.errors import ApiError
@@ -29,17 +37,57 @@ async def state_of(conn: HTTPConnection) -> ServerState:
 StateDep = Annotated[ServerState, Depends(state_of)]
 
 
+class RawAPIKeyHeader(APIKeyHeader):
+    """An API-key header handed over as sent: an empty one is a wrong key, not a missing one."""
+
+    def check_api_key(self, api_key: str | None) -> str | None:
+        return api_key
+
+
+class RawAPIKeyQuery(APIKeyQuery):
+    """An API-key query parameter handed over as sent (`?token=` is a wrong token)."""
+
+    def check_api_key(self, api_key: str | None) -> str | None:
+        return api_key
+
+
+BEARER = HTTPBearer(
+    scheme_name="SessionToken", description="the session's token: Bearer <token>", auto_error=False
+)
+TOKEN_QUERY = RawAPIKeyQuery(
+    name="token",
+    scheme_name="SessionTokenQuery",
+    description="the session's token in the query (browsers); the header wins over it",
+    auto_error=False,
+)
+API_KEY = RawAPIKeyHeader(
+    name="X-API-Key",
+    scheme_name="ApiKey",
+    description="creating a session needs it when the server has TEDI_API_KEY set",
+    auto_error=False,
+)
+ADMIN_KEY = RawAPIKeyHeader(
+    name="X-Admin-Key",
+    scheme_name="AdminKey",
+    description="the admin routes' key, TEDI_ADMIN_KEY",
+    auto_error=False,
+)
+
+
 async def session_of(
     state: StateDep,
     session_id: str,
-    authorization: Annotated[str | None, Header(description="Bearer <session token>")] = None,
-    token: Annotated[str | None, Query(description="the session token (browsers)")] = None,
+    conn: HTTPConnection,
+    bearer: Annotated[HTTPAuthorizationCredentials | None, Security(BEARER)],
+    token: Annotated[str | None, Security(TOKEN_QUERY)],
 ) -> Session:
-    """The session named in the path, if the request carries its token."""
+    """The session named in the path, if the request carries its token. `bearer` declares the
+    scheme; the header itself is read as sent, so that a malformed one is told apart."""
     session = state.engine.sessions.get(session_id)
     if session is None:
         raise state.gone(session_id)
     given = token
+    authorization = conn.headers.get("authorization")
     if authorization is not None:
         scheme, _, value = authorization.partition(" ")
         if scheme.lower() != "bearer" or not value:
@@ -60,7 +108,7 @@ SESSION_ERRORS = (401, 403, 404, 422, 503)
 
 async def check_api_key(
     state: StateDep,
-    x_api_key: Annotated[str | None, Header(description="needed when TEDI_API_KEY is set")] = None,
+    x_api_key: Annotated[str | None, Security(API_KEY)],
 ) -> None:
     expected = state.settings.api_key
     if expected is None:
@@ -73,7 +121,7 @@ async def check_api_key(
 
 async def check_admin_key(
     state: StateDep,
-    x_admin_key: Annotated[str | None, Header(description="TEDI_ADMIN_KEY")] = None,
+    x_admin_key: Annotated[str | None, Security(ADMIN_KEY)],
 ) -> None:
     expected = state.settings.admin_key
     if expected is None:

@@ -24,7 +24,8 @@ router = APIRouter(tags=["model"])
 
 @router.get("/skeleton", response_model=SkeletonOut)
 async def skeleton(state: StateDep) -> SkeletonOut:
-    """The hierarchy clients build their rig from; frames list joints in this order."""
+    """The hierarchy clients build their rig from, and its conventions (units, axes,
+    quaternion order: conventions.py); frames list joints in this order."""
     skel = state.model.skeleton
     return SkeletonOut(
         joints=[
@@ -35,6 +36,8 @@ async def skeleton(state: StateDep) -> SkeletonOut:
         fps=state.model.config.fps,
         frames_per_step=sorted(state.engine.samplers),
         contacts=list(CONTACT_NAMES),
+        units=state.units,
+        model_hash=state.model_hash,
     )
 
 

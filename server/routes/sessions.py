@@ -100,13 +100,17 @@ async def stream(
     positions: str = "false",
     pace: str = "realtime",
     resume: str | None = None,
+    units: str | None = None,
+    quaternion: str = "wxyz",
 ) -> None:
     if await _refused(ws, state, session_id):
         return
     header = ws.headers.get("authorization")
     if token is None and header is not None and header.lower().startswith("bearer "):
         token = header[7:]
-    await serve_stream(ws, state, session_id, token, format, positions, pace, resume)
+    await serve_stream(
+        ws, state, session_id, token, format, positions, pace, resume, units, quaternion
+    )
 
 
 async def _refused(ws: WebSocket, state: ServerState, session_id: str) -> bool:

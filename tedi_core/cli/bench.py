@@ -23,12 +23,14 @@ from tedi_core.bench.model import (
     check_targets,
 )
 from tedi_core.bench.sampler import bench_sampler, rows_to_dicts
+from tedi_core.cli import add_version
 from tedi_core.model.checkpoint import CheckpointError, load_model
 from tedi_core.sampling.sampler import BACKENDS, PRECISIONS
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tedi-bench", description="Speed benchmarks of TEDi.")
+    add_version(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_model(sub)
     _add_sampler(sub)

@@ -9,6 +9,7 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
+from tedi_core.cli import add_version
 from tedi_core.data.bvh import BvhError, read_bvh, write_bvh
 from tedi_core.data.dataset import count_windows, load_corpus
 from tedi_core.data.features import FeatureLayout
@@ -21,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tedi-data", description="Inspect a folder of BVH motion files, or resample one file."
     )
+    add_version(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     inspect = sub.add_parser(
         "inspect",

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from tedi_core.cli import add_version
 from tedi_core.data.bvh import BvhError, read_bvh
 from tedi_core.data.features import decode_motion
 from tedi_core.data.motion import Motion
@@ -40,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         "skating, jerk and peak jerk at transitions, collapse curves, and the action and style "
         "a classifier trained on the real data recognises. Definitions: docs/evaluation.md.",
     )
+    add_version(parser)
     commands = parser.add_subparsers(dest="command", required=True)
     metrics = commands.add_parser(
         "metrics",

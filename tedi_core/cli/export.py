@@ -8,6 +8,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from tedi_core.cli import add_version
 from tedi_core.model.checkpoint import CheckpointError, load_model
 from tedi_core.portable.export import GRAPH, SIDECAR, export_denoiser
 
@@ -16,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tedi-export", description="Export a TEDi model for engines without torch."
     )
+    add_version(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     onnx = sub.add_parser(
         "onnx",

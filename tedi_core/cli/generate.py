@@ -5,9 +5,9 @@ Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) st
 `--switch N:ACTION[:STYLE]` choose its labels (tedi_core/sampling/sampler.py, "Labels") and
 `--guidance` the classifier-free guidance scale. Planted feet are held by the foot lock
 (tedi_core/sampling/footlock.py) unless `--no-foot-lock`.
-A `.npz` output holds `features` (N, C) raw, as generated, `root_positions` (N, 3),
-`rotations_quat` (N, J, 4) local rotations as w, x, y, z (after the foot lock), `fps` and
-`joint_names` (J,).
+A `.glb` output is binary glTF in metres (tedi_client/gltf.py). A `.npz` output holds
+`features` (N, C) raw, as generated, `root_positions` (N, 3), `rotations_quat` (N, J, 4) local
+rotations as w, x, y, z (after the foot lock), `fps` and `joint_names` (J,).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 from torch import Tensor
 from tqdm import tqdm
 
+from tedi_core.cli import add_version
 from tedi_core.data.bvh import BvhError, read_bvh, write_bvh
 from tedi_core.data.motion import Motion
 from tedi_core.data.primer import primer_from_bvh
@@ -44,7 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
         "as BVH (or NPZ when --out ends with .npz). Prints sanity figures (NaN, root height, "
         "joint speed per window, foot skate).",
     )
-    parser.add_argument("--out", required=True, help="BVH file to write, or .npz for arrays")
+    add_version(parser)
+    parser.add_argument(
+        "--out", required=True, help="BVH file to write, .npz for arrays, .glb for binary glTF"
+    )
     parser.add_argument("--checkpoint", help="model checkpoint (default: the bundled model)")
     parser.add_argument("--primer", help="BVH clip of the model's skeleton to continue from")
     length = parser.add_mutually_exclusive_group()
@@ -148,6 +152,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         motion = decode_generated(model, features, primer, lock, guides)
         if args.out.endswith(".npz"):
             write_npz(args.out, features, motion)
+        elif args.out.lower().endswith(".glb"):
+            write_glb(args.out, motion, str(model.metadata.get("units", "cm")))
         else:
             write_bvh(args.out, motion.to_bvh())
         if args.filmstrip:
@@ -243,6 +249,15 @@ def write_npz(path: str, features: Tensor, motion: Motion) -> None:
         fps=np.float64(motion.fps),
         joint_names=np.array(motion.skeleton.names),
     )
+
+
+def write_glb(path: str, motion: Motion, units: str) -> None:
+    """The motion as binary glTF, in metres, by the client's writer (tedi_client/gltf.py)."""
+    from tedi_client.gltf import motion_glb  # the client distribution: only this path needs it
+
+    quats = matrix_to_quat(motion.rotations).double().numpy()  # (N, J, 4) w, x, y, z
+    root = motion.root_positions.double().numpy()  # (N, 3)
+    Path(path).write_bytes(motion_glb(motion.skeleton, root, quats, motion.fps, units))
 
 
 if __name__ == "__main__":

@@ -54,6 +54,35 @@ def test_openapi_schema_lists_every_route_with_its_bodies(live: LiveServer) -> N
     )
 
 
+def test_openapi_schema_declares_the_token_and_keys_as_security_schemes(
+    live: LiveServer,
+) -> None:
+    schema = live.http.get("/openapi.json").json()
+    schemes = schema["components"]["securitySchemes"]
+    assert schemes["SessionToken"]["type"] == "http"
+    assert schemes["SessionToken"]["scheme"] == "bearer"
+    assert {k: schemes["SessionTokenQuery"][k] for k in ("type", "in", "name")} == {
+        "type": "apiKey",
+        "in": "query",
+        "name": "token",
+    }
+    for scheme, header in (("ApiKey", "X-API-Key"), ("AdminKey", "X-Admin-Key")):
+        assert {k: schemes[scheme][k] for k in ("type", "in", "name")} == {
+            "type": "apiKey",
+            "in": "header",
+            "name": header,
+        }
+    paths = schema["paths"]
+    token = [{"SessionToken": []}, {"SessionTokenQuery": []}]  # either one
+    assert paths["/sessions"]["post"]["security"] == [{"ApiKey": []}]
+    assert paths["/sessions/{session_id}"]["get"]["security"] == token
+    assert paths["/sessions/{session_id}/labels"]["put"]["security"] == token
+    assert paths["/admin/drain"]["post"]["security"] == [{"AdminKey": []}]
+    assert "security" not in paths["/skeleton"]["get"]
+    parameters = paths["/sessions/{session_id}"]["get"].get("parameters", [])
+    assert {p["name"] for p in parameters} == {"session_id"}  # the token is no parameter now
+
+
 def test_session_status_guides_list_and_cancel(live: LiveServer) -> None:
     s = live.create(seed=4)
     auth, sid = live.auth(s), s["id"]

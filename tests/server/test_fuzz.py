@@ -17,6 +17,7 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from schemathesis.checks import positive_data_acceptance
+from schemathesis.specs.openapi.checks import ignored_auth
 from websockets.exceptions import ConnectionClosed
 
 from tests.helpers.probes import Watcher
@@ -25,7 +26,11 @@ from tests.helpers.synthetic import clip_bvh
 
 # Schema-valid is not always valid: a primer's root and rotation counts must agree, a guide
 # must not start inside the margin. Those 422s and 409s are the contract (docs/protocol.md).
-EXCLUDED = [positive_data_acceptance]
+# The credentials are the security schemes' (a session token, the API key): the test sets them
+# itself on each case (a valid, a wrong or no token), and schemathesis counts a credential set
+# on a case as one it generated, so it expects a valid token refused (test_api.py checks the
+# 401s and 403s exactly).
+EXCLUDED = [positive_data_acceptance, ignored_auth]
 EXAMPLES = 50  # per operation, at most (hypothesis stops early on small inputs)
 API_KEY = "fuzz-key"
 POOL = 3  # sessions whose ids and tokens the fuzzer uses
