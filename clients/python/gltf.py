@@ -154,7 +154,9 @@ class _Builder:
             JOINTS_0=self.accessor(joints, gl.VEC4, gl.ARRAY_BUFFER),
             WEIGHTS_0=self.accessor(weights, gl.VEC4, gl.ARRAY_BUFFER),
         )
-        self.gltf.meshes = [gl.Mesh(name="joints", primitives=[gl.Primitive(attributes)])]
+        self.gltf.meshes = [
+            gl.Mesh(name="joints", primitives=[gl.Primitive(attributes=attributes)])
+        ]
         inverse_bind = np.broadcast_to(np.eye(4), (j, 4, 4)).copy()  # (J, 4, 4)
         inverse_bind[:, :3, 3] = -rest
         # glTF matrices are column-major: the transpose's rows are the columns

@@ -151,6 +151,12 @@ def test_inverse_bind_matrices_undo_the_rest_pose_in_metres(tmp_path: Path) -> N
     assert height == pytest.approx(1.7, abs=1e-6)  # 170 cm is 1.7 m
     (mesh_node,) = [n for n in doc.nodes if n.mesh is not None]
     assert mesh_node.skin == 0 and doc.nodes.index(mesh_node) in doc.scenes[0].nodes
+    (primitive,) = doc.meshes[mesh_node.mesh].primitives  # the skinned attributes, where
+    attributes = primitive.attributes  # glTF puts them (not in `extensions`)
+    assert attributes.POSITION is not None and not primitive.extensions
+    assert attributes.JOINTS_0 is not None and attributes.WEIGHTS_0 is not None
+    positions = _floats(doc, doc.binary_blob(), attributes.POSITION)
+    assert positions.size and positions.size % 3 == 0
 
 
 def test_the_file_is_a_glb_container(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ character is.
 
 from __future__ import annotations
 
+import base64
 import io
 import json
 import math
@@ -17,9 +18,13 @@ from pathlib import Path
 from unittest.mock import ANY
 
 import httpx
+import numpy as np
 import pytest
 from PIL import Image, ImageChops
 
+from tedi_client.frames import Frame
+from tedi_client.gltf import format_glb
+from tedi_client.records import Skeleton
 from tedi_core.data.bvh import write_bvh
 from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
@@ -386,3 +391,143 @@ def test_viewer_steers_with_a_gamepad_and_not_from_an_input_field(page: Page) ->
     messages = page.evaluate("document.getElementById('messages').innerText")
     assert "control refused" in messages
     assert page.console_errors() == []
+
+
+# -- the Python client's .glb in three.js (clients/python/gltf.py, vendored GLTFLoader) -------
+# a carrier above the root, as the bundled model has, then legs, spine and head; centimetres
+GLB_SKELETON = Skeleton(
+    names=("joint_Root", "Hips", "Spine", "Head", "Leg", "Foot"),
+    parents=(-1, 0, 1, 2, 1, 4),
+    offsets=np.array([[3, 0, -7], [0, 90, 0], [0, 40, 0], [0, 40, 0], [10, -45, 0], [0, -45, 0]]),
+    root=1,
+    fps=30.0,
+    frames_per_step=(1,),
+    contacts=(),
+)
+GLB_FRAMES = 20
+GLB_CHECKED = (0, 7, 13)  # keyframes the mixer is set to (t = k / fps)
+GLB_TOLERANCE_M = 1e-4
+
+# Parses window.tediGlb (base64) with GLTFLoader, imported through the page's import map, and
+# leaves what it found in window.tediGlbCheck: bones' world positions at each of `times`.
+GLB_SCRIPT = """
+import * as THREE from "three";
+import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+const fail = (e) => { window.tediGlbCheck = {error: String(e && e.stack || e)}; };
+try {
+  const bytes = Uint8Array.from(atob(window.tediGlb), (c) => c.charCodeAt(0));
+  new GLTFLoader().parse(bytes.buffer, "", (gltf) => {
+    try {
+      const skinned = [];
+      gltf.scene.traverse((o) => { if (o.isSkinnedMesh) skinned.push(o); });
+      const bones = skinned.length ? skinned[0].skeleton.bones : [];
+      const clip = gltf.animations[0];
+      const mixer = new THREE.AnimationMixer(gltf.scene);
+      if (clip) mixer.clipAction(clip).setLoop(THREE.LoopOnce, 1).play();
+      const poses = window.tediGlbTimes.map((t) => {
+        mixer.setTime(t);
+        gltf.scene.updateMatrixWorld(true);
+        return bones.map((b) => b.getWorldPosition(new THREE.Vector3()).toArray());
+      });
+      window.tediGlbCheck = {
+        error: null,
+        skinnedMeshes: skinned.length,
+        bones: bones.map((b) => b.name),
+        allBones: bones.every((b) => b.isBone),
+        animations: gltf.animations.length,
+        duration: clip ? clip.duration : null,
+        tracks: clip ? clip.tracks.length : 0,
+        poses,
+      };
+    } catch (e) { fail(e); }
+  }, fail);
+} catch (e) { fail(e); }
+"""
+
+
+def glb_frames(skeleton: Skeleton, n: int, seed: int) -> list[Frame]:
+    """`n` frames of smooth random motion: rotations up to about 1 rad, the root wandering."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n)[:, None, None] / skeleton.fps
+    axes = rng.normal(size=(1, skeleton.num_joints, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    angle = 0.3 + 0.7 * np.sin(2 * np.pi * 0.8 * t + rng.uniform(0, 6, (1, skeleton.num_joints, 1)))
+    quats = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axes], axis=-1)
+    roots = np.stack([40 * t[:, 0, 0], 90 + 5 * np.sin(6 * t[:, 0, 0]), -20 * t[:, 0, 0]], axis=1)
+    return [
+        Frame(
+            i,
+            i / skeleton.fps,
+            roots[i].astype(np.float32),
+            quats[i].astype(np.float32),
+            np.zeros(0, np.float32),
+            None,
+            0.0,
+        )
+        for i in range(n)
+    ]
+
+
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """(J, 3, 3) rotation matrices of (J, 4) quaternions w, x, y, z (normalised here)."""
+    w, x, y, z = (q / np.linalg.norm(q, axis=-1, keepdims=True)).T
+    return np.stack(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    ).transpose(2, 0, 1)
+
+
+def fk_metres(skeleton: Skeleton, frame: Frame) -> np.ndarray:
+    """(J, 3) world positions in metres: joints above the root at their offsets, the root at
+    the frame's root, the rest at offset rotated by the parent's global rotation."""
+    local = quat_matrix(frame.rotations.astype(np.float64))
+    offsets = np.asarray(skeleton.offsets, np.float64)
+    glob_rot = np.zeros_like(local)
+    glob_pos = np.zeros((skeleton.num_joints, 3))
+    for j, p in enumerate(skeleton.parents):  # parents come before their children
+        parent_rot = glob_rot[p] if p >= 0 else np.eye(3)
+        glob_rot[j] = parent_rot @ local[j]
+        if j == skeleton.root:
+            glob_pos[j] = frame.root
+        else:
+            glob_pos[j] = (glob_pos[p] if p >= 0 else 0) + parent_rot @ offsets[j]
+    return glob_pos * 0.01  # the skeleton states no units: centimetres
+
+
+def test_gltf_loader_loads_the_python_clients_glb(browser: Chromium, live: LiveServer) -> None:
+    """The .glb of tedi_client.gltf parsed by three.js's GLTFLoader in the viewer's page: one
+    skinned mesh over every joint, one clip of (N - 1) / fps seconds, and the mixer puts the
+    bones where forward kinematics of the frames does."""
+    skeleton = GLB_SKELETON
+    frames = glb_frames(skeleton, GLB_FRAMES, seed=4)
+    glb = base64.b64encode(format_glb(skeleton, frames)).decode("ascii")
+    times = [k / skeleton.fps for k in GLB_CHECKED]
+    tab = open_viewer(browser, live.url)
+    try:
+        tab.evaluate(f"window.tediGlb = {json.dumps(glb)}; window.tediGlbTimes = {times}; 0")
+        tab.evaluate(
+            f"""(() => {{
+                const script = document.createElement("script");
+                script.type = "module";
+                script.textContent = {json.dumps(GLB_SCRIPT)};
+                document.head.appendChild(script);
+            }})()"""
+        )
+        found = tab.wait_for("window.tediGlbCheck", timeout=10)
+        assert found["error"] is None, found["error"]
+        assert found["skinnedMeshes"] == 1
+        assert found["bones"] == list(skeleton.names) and found["allBones"]
+        assert found["animations"] == 1
+        assert found["tracks"] == skeleton.num_joints + 1  # rotations, and the root's translation
+        assert abs(found["duration"] - (GLB_FRAMES - 1) / skeleton.fps) < 1e-6
+        for k, pose in zip(GLB_CHECKED, found["poses"], strict=True):
+            error = float(np.abs(np.array(pose) - fk_metres(skeleton, frames[k])).max())
+            assert error < GLB_TOLERANCE_M, f"frame {k}: bones {error:.2g} m off"
+        assert tab.console_errors() == []
+        local = [u for u in tab.requested_urls() if not u.startswith((live.url, "data:"))]
+        assert local == [], "GLTFLoader must load nothing from outside the server"
+    finally:
+        tab.close()
