@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from tedi_client.bvh import format_bvh, matrix_to_euler_zxy, quat_to_matrix, write_bvh
-from tedi_client.frames import Frame
 from tedi_client.records import Skeleton
 from tedi_core.data.bvh import parse_bvh, read_bvh
 from tedi_core.data.motion import Motion
 from tedi_core.data.rotations import euler_to_matrix
 from tedi_core.data.rotations import quat_to_matrix as core_quat_to_matrix
+from tests.helpers.rigs import random_frames
 
 # joint_Root (a carrier) > Hips (the root) > Spine > Head, and Hips > Leg
 CARRIER = Skeleton(
@@ -26,25 +26,6 @@ CARRIER = Skeleton(
     frames_per_step=(1,),
     contacts=(),
 )
-
-
-def random_frames(skeleton: Skeleton, n: int, seed: int) -> list[Frame]:
-    rng = np.random.default_rng(seed)
-    quats = rng.normal(size=(n, skeleton.num_joints, 4))
-    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
-    roots = rng.normal(size=(n, 3)) * 50 + [0, 90, 0]
-    return [
-        Frame(
-            i,
-            i / skeleton.fps,
-            roots[i].astype(np.float32),
-            quats[i].astype(np.float32),
-            np.zeros(4, np.float32),
-            None,
-            0.0,
-        )
-        for i in range(n)
-    ]
 
 
 def test_quaternions_and_euler_angles_match_the_core_conventions() -> None:

@@ -22,31 +22,10 @@ from tedi_core.cli.generate import main as generate_main
 from tedi_core.data.bvh import read_bvh
 from tedi_core.data.motion import Motion
 from tests.helpers.checkpoints import tiny_checkpoint
+from tests.helpers.rigs import TALL, random_frames
 from tests.helpers.server import LiveServer
 
 POSITION_TOLERANCE_M = 1e-4
-
-# a carrier above the root and 1.7 m of legs, spine and head standing on the ground
-TALL = Skeleton(
-    names=("joint_Root", "Hips", "Spine", "Head", "Leg", "Foot"),
-    parents=(-1, 0, 1, 2, 1, 4),
-    offsets=np.array([[3, 0, -7], [0, 90, 0], [0, 40, 0], [0, 40, 0], [10, -45, 0], [0, -45, 0]]),
-    root=1,
-    fps=30.0,
-    frames_per_step=(1,),
-    contacts=(),
-)
-
-
-def random_frames(skeleton: Skeleton, n: int, seed: int) -> list[Frame]:
-    rng = np.random.default_rng(seed)
-    quats = rng.normal(size=(n, skeleton.num_joints, 4))
-    roots = (rng.normal(size=(n, 3)) * 50 + [0, 90, 0]).astype(np.float32)
-    quats = quats.astype(np.float32)
-    return [
-        Frame(i, i / skeleton.fps, roots[i], quats[i], np.zeros(0, np.float32), None, 0.0)
-        for i in range(n)
-    ]
 
 
 def _floats(doc: gl.GLTF2, blob: bytes, index: int) -> np.ndarray:

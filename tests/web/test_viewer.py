@@ -30,6 +30,7 @@ from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
 from tests.helpers.browser import Chromium, Page, find_chromium
 from tests.helpers.models import tiny_conditioned_model
+from tests.helpers.rigs import TALL
 from tests.helpers.server import LiveServer, connect, make_server
 from tests.helpers.synthetic import synthetic_clip
 
@@ -395,15 +396,6 @@ def test_viewer_steers_with_a_gamepad_and_not_from_an_input_field(page: Page) ->
 
 # -- the Python client's .glb in three.js (clients/python/gltf.py, vendored GLTFLoader) -------
 # a carrier above the root, as the bundled model has, then legs, spine and head; centimetres
-GLB_SKELETON = Skeleton(
-    names=("joint_Root", "Hips", "Spine", "Head", "Leg", "Foot"),
-    parents=(-1, 0, 1, 2, 1, 4),
-    offsets=np.array([[3, 0, -7], [0, 90, 0], [0, 40, 0], [0, 40, 0], [10, -45, 0], [0, -45, 0]]),
-    root=1,
-    fps=30.0,
-    frames_per_step=(1,),
-    contacts=(),
-)
 GLB_FRAMES = 20
 GLB_CHECKED = (0, 7, 13)  # keyframes the mixer is set to (t = k / fps)
 GLB_TOLERANCE_M = 1e-4
@@ -501,7 +493,7 @@ def test_gltf_loader_loads_the_python_clients_glb(browser: Chromium, live: LiveS
     """The .glb of tedi_client.gltf parsed by three.js's GLTFLoader in the viewer's page: one
     skinned mesh over every joint, one clip of (N - 1) / fps seconds, and the mixer puts the
     bones where forward kinematics of the frames does."""
-    skeleton = GLB_SKELETON
+    skeleton = TALL
     frames = glb_frames(skeleton, GLB_FRAMES, seed=4)
     glb = base64.b64encode(format_glb(skeleton, frames)).decode("ascii")
     times = [k / skeleton.fps for k in GLB_CHECKED]
