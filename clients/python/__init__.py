@@ -65,10 +65,12 @@ from tedi_client.records import (
     Skeleton,
     TrajectorySpan,
 )
+from tedi_client.retarget import BUILTIN_MAPS, Retarget, TargetRig, read_name_map
 from tedi_client.stream import FrameStream, StreamOptions
 from tedi_client.sync import Client, FrameIterator, Session
 
 __all__ = [
+    "BUILTIN_MAPS",
     "DEFAULT_URL",
     "KEEP",
     "ApiError",
@@ -96,6 +98,7 @@ __all__ = [
     "ModelLabels",
     "NotFound",
     "PrimerSet",
+    "Retarget",
     "ServerUnreachable",
     "Session",
     "SessionInfo",
@@ -105,6 +108,7 @@ __all__ = [
     "StreamError",
     "StreamLost",
     "StreamOptions",
+    "TargetRig",
     "TediError",
     "TooLarge",
     "Trajectory",
@@ -112,6 +116,7 @@ __all__ = [
     "Unauthorized",
     "format_bvh",
     "format_glb",
+    "read_name_map",
     "write_bvh",
     "write_glb",
     "write_recording",
