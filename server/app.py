@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import os
 from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
@@ -25,7 +24,7 @@ from tedi_core.sampling.footlock import FootLockConfig
 from tedi_server import errors, redact
 from tedi_server.clips import ClipLibrary
 from tedi_server.engine import Engine
-from tedi_server.hardware import serving
+from tedi_server.hardware import serving, thread_counts
 from tedi_server.limits import BodyLimit
 from tedi_server.metrics import Metrics
 from tedi_server.routes import ROUTERS
@@ -40,7 +39,7 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
     settings = settings or Settings()
     if settings.max_lag_s > settings.history_s:
         raise ValueError("TEDI_MAX_LAG_S must not exceed TEDI_HISTORY_S")
-    torch.set_num_threads(settings.threads or 1)  # auto: one (the event loop needs the GIL)
+    torch.set_num_threads(thread_counts(settings.threads)[0])  # the network's: Engine below
     state = _state(settings, model or load_model(settings.model, device=settings.device))
     app = FastAPI(
         title="TEDi Stream",
@@ -82,7 +81,7 @@ def _state(settings: Settings, model: TediModel) -> ServerState:
         precision=precision,
         warm_pool=settings.warm_pool,
         backend=backend,
-        threads=settings.threads or len(os.sched_getaffinity(0)),  # auto: ONNX Runtime, every core
+        threads=thread_counts(settings.threads)[1],
         capacity_budget=settings.capacity_budget,
     )
     return ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)

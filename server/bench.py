@@ -49,7 +49,7 @@ from websockets.asyncio.client import connect
 from tedi_core.bench.sampler import bench_sampler
 from tedi_core.model.checkpoint import load_model
 from tedi_server.frames import decode_message
-from tedi_server.hardware import describe_cpu, serving
+from tedi_server.hardware import describe_cpu, serving, thread_counts
 from tedi_server.process import ServerProcess
 from tedi_server.settings import Settings
 
@@ -312,8 +312,7 @@ def bench_server(
         "seconds": seconds,
         "threads": threads,
         "device": Settings().device,
-        "precision": serving(Settings())[0],
-        "backend": serving(Settings())[1],
+        **dict(zip(("precision", "backend"), serving(Settings()), strict=True)),
         "cpu": describe_cpu(),
         "frames_per_step": frames_per_step,
         "seeded": seeded,
@@ -377,8 +376,8 @@ def _measure(
     log(f"server up on {url} (pid {pid}, RSS {idle_rss} MiB)")
     import torch  # the raw phases run here, with the server's thread count
 
-    torch.set_num_threads(threads or 1)  # 0: as the server's auto (app.py)
-    network_threads = threads or len(os.sched_getaffinity(0))
+    torch_threads, network_threads = thread_counts(threads)  # as the server's (app.py)
+    torch.set_num_threads(torch_threads)
     model = load_model(checkpoint, device=settings.device)
     ids = model.config.vocabulary.encode(labels["action"]) if "action" in labels else None
 

@@ -14,11 +14,11 @@ is admitted while the bound with it stays under BUDGET: the rest is left to the 
 the Python between passes and a noisy neighbour's bursts.
 
 Calibration (`fit`): at start-up the engine times a few steady steps per s at R = 1, 4, 8, 16
-and the decoding of 1 and 8 sessions' frames (engine.py, `calibrate`; about a second on the
-bundled model), fitted by least squares. Kept current (`observe`): every steady step the engine
-times is compared with the fit, and a slow moving mean of that ratio scales every t_s, so a
-machine that gets slower (a busy neighbour, thermal limits) admits fewer sessions, and one that
-gets faster admits more.
+and the decoding of 1 and 8 sessions' frames (engine.py, `calibrate`: a few dozen passes, so
+start-up stays short; the time is in docs/reliability.md), fitted by least squares. Kept
+current (`observe`): every steady step the engine times is compared with the fit, and a slow
+moving mean of that ratio scales every t_s, so a machine that gets slower (a busy neighbour,
+thermal limits) admits fewer sessions, and one that gets faster admits more.
 """
 
 from __future__ import annotations

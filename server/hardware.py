@@ -2,14 +2,15 @@
 backend).
 
 bfloat16 arithmetic pays only on a CPU with bfloat16 units (AVX-512 BF16 or AMX); without them
-torch emulates it and a pass is several times slower than in float32 (docs/reliability.md). ONNX
-Runtime serves float32 on a CPU faster than torch's eager kernels on the machines measured
-(docs/reliability.md, "Backend"); bfloat16 and GPUs stay with torch.
+torch emulates it, slower than float32 (figures: docs/reliability.md). ONNX Runtime serves
+float32 on a CPU with its own kernels and the GIL released (docs/reliability.md, "Backend");
+bfloat16 and GPUs stay with torch.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import platform
 from pathlib import Path
 from typing import Any, Literal
@@ -80,6 +81,15 @@ def resolve_backend(
     if setting == "onnx" and not cpu32:
         raise ValueError("TEDI_BACKEND=onnx serves float32 on a CPU; use torch for this device")
     return setting
+
+
+def thread_counts(setting: int) -> tuple[int, int]:
+    """(torch threads, network threads) of TEDI_THREADS: 0 (auto) gives torch one, whose
+    threads crowd out the event loop, and ONNX Runtime every core this process may use, whose
+    threads do not (docs/reliability.md, "Backend"); N gives both N."""
+    if setting:
+        return setting, setting
+    return 1, len(os.sched_getaffinity(0))
 
 
 def serving(settings: Any) -> tuple[Precision, Backend]:

@@ -2,8 +2,8 @@
 
 Tokens and keys are compared with `hmac.compare_digest`, in constant time. Every dependency
 is `async` although none awaits: FastAPI runs a plain `def` dependency in a worker thread, and
-that hop, with the engine and decoder threads holding the GIL, cost the first requests of a
-burst of creations 100 ms and more each (docs/reliability.md, "Capacity").
+that hop waits for the GIL the engine and decoder threads hold, so in a burst of creations
+every request queues behind it (the measured cost: docs/reliability.md, "Capacity").
 
 The credentials are FastAPI security schemes, so that the OpenAPI schema declares them and
 Swagger's /docs offers "Authorize": the session token as HTTP bearer or the `token` query

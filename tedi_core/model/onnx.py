@@ -14,11 +14,12 @@ eager network, so warm-up steps and training are untouched. Outputs differ from 
 network's in the last float32 bits (tests/helpers/tolerances.py, ONE_PASS), and like any CPU
 kernel they may depend on the batch size; on one batch they are the same run to run.
 
-The graph is exported from the network when an OnnxNetwork is made (torch.onnx, about 10 s on
-two cores) and cached on disk under the digest of the network's weights and shape
-(`cache_dir()`: onnx/ under TEDI_CACHE_DIR, else ~/.cache/tedi-stream; a temporary folder
-where that cannot be written), so a server starts from the cache the second time. The graph is
-for the network's weights at that moment: make a new OnnxNetwork after training them.
+The graph is exported from the network when an OnnxNetwork is made (torch.onnx: seconds, not
+milliseconds; docs/reliability.md) and cached on disk under the digest of the network's
+weights and shape (`cache_dir()`: onnx/ under TEDI_CACHE_DIR, else ~/.cache/tedi-stream; a
+temporary folder where that cannot be written), so a server starts from the cache the second
+time. The graph is for the network's weights at that moment: make a new OnnxNetwork after
+training them.
 
 Engines without torch get another graph, the whole x0 estimate (network, target
 parametrisation and heading frame) from the buffer, its levels and its labels
