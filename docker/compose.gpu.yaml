@@ -4,7 +4,7 @@
 #   export TORCH_INDEX_URL=https://download.pytorch.org/whl/cu128 TEDI_IMAGE_TAG=cuda
 #   docker compose -f docker/compose.yaml -f docker/compose.gpu.yaml up -d --build
 #
-# TEDI_DEVICE stays auto: a replica that sees no GPU falls back to the CPU (its /healthz
+# TEDI_DEVICE stays auto: a replica that sees no GPU falls back to the CPU (its /livez
 # says which device it runs on). One GPU per replica; on a one-GPU box give both "0" or run
 # one replica (its engine batches every session into one forward pass anyway).
 

@@ -2,7 +2,8 @@
 
 `create_app()` puts a model (loaded unless given), one engine thread, the clip library and the
 metrics into a `ServerState` (state.py) and wires the routers of routes/ around it; the
-lifespan starts the engine, expires idle sessions and closes every session at shutdown.
+lifespan starts the engine, expires idle sessions, runs crash recovery (TEDI_STATE_DIR,
+recovery.py) and closes every session at shutdown.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from tedi_server.engine import Engine
 from tedi_server.hardware import serving, thread_counts
 from tedi_server.limits import BodyLimit
 from tedi_server.metrics import Metrics
+from tedi_server.recovery import Recovery
 from tedi_server.routes import ROUTERS
 from tedi_server.settings import Settings
 from tedi_server.state import ServerState
@@ -49,6 +51,8 @@ def create_app(settings: Settings | None = None, model: TediModel | None = None)
         responses=errors.responses(408, 413),
     )
     app.state.tedi = state
+    # crash recovery: sessions kept in TEDI_STATE_DIR, adopted from dead replicas
+    app.state.recovery = None if settings.state_dir is None else Recovery(state, settings.state_dir)
     errors.install(app)
     redact.install()  # uvicorn logs WebSocket URLs, which carry browsers' tokens
     app.add_middleware(
@@ -83,6 +87,7 @@ def _state(settings: Settings, model: TediModel) -> ServerState:
         backend=backend,
         threads=thread_counts(settings.threads)[1],
         capacity_budget=settings.capacity_budget,
+        control_rate=settings.control_rate,
     )
     return ServerState(settings, model, engine, ClipLibrary(model, settings.clips_dir), metrics)
 
@@ -94,10 +99,15 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state.engine.start(asyncio.get_running_loop(), calibrate=bool(state.settings.capacity_budget))
     log.info("%s", state.capacity_line())
     reaper = asyncio.create_task(state.expire_idle())
+    recovery: Recovery | None = app.state.recovery
+    if recovery is not None:
+        await recovery.start()  # before the first request: a restarted replica's sessions
     try:
         yield
     finally:
         reaper.cancel()
+        if recovery is not None:
+            await recovery.stop()  # a last write, the files kept: another replica continues
         for session_id in list(state.engine.sessions):
             state.close(session_id)
         state.engine.stop()

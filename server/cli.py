@@ -11,6 +11,7 @@ import json
 import logging
 import os
 import sys
+from typing import Any
 
 import httpx
 import uvicorn
@@ -71,18 +72,32 @@ def main(argv: list[str] | None = None) -> int:
         f"API docs at http://{settings.host}:{settings.port}/docs",
         flush=True,
     )
-    uvicorn.run(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level=args.log_level,
-        ws="websockets-sansio",
+    uvicorn.run(app, **uvicorn_options(settings, args.log_level, args.access_log))
+    return 0
+
+
+WS_MAX_SIZE_MARGIN = 4096  # bytes uvicorn takes above TEDI_MAX_MESSAGE_BYTES (see below)
+
+
+def uvicorn_options(settings: Settings, log_level: str, access_log: bool) -> dict[str, Any]:
+    """uvicorn.run's options for these settings (the tests' live servers use them too).
+
+    `ws_max_size` is the server's own message limit plus a small margin: a message between the
+    two reaches the stream, which closes it with 1009 and its own reason; a larger one is
+    refused by uvicorn's WebSocket parser from its frame header, also with 1009, before it
+    buffers the payload (uvicorn's default would take 16 MiB first).
+    """
+    return {
+        "host": settings.host,
+        "port": settings.port,
+        "log_level": log_level,
+        "ws": "websockets-sansio",
+        "ws_max_size": settings.max_message_bytes + WS_MAX_SIZE_MARGIN,
         # not negotiated: float32 frames barely deflate, for CPU on both sides
         # (docs/protocol.md, "The WebSocket stream"), and the Python client never asks for it
-        ws_per_message_deflate=False,
-        access_log=args.access_log,
-    )
-    return 0
+        "ws_per_message_deflate": False,
+        "access_log": access_log,
+    }
 
 
 def drain_main(argv: list[str] | None = None) -> int:

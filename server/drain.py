@@ -9,7 +9,7 @@ they answer 404 (routes/admin.py). Draining first stops this replica taking new 
 its sessions one at a time:
 
 1. under the engine lock the session leaves the engine (nothing more is generated for it here)
-   and is snapshotted with its recent frames (snapshot.py, `history=True`);
+   and is snapshotted; its recent frames are encoded after the lock (snapshot.py, `capture`);
 2. the target adopts it under the same id and token; meanwhile requests for it answer 503 and
    its watchers go on receiving the frames generated before step 1;
 3. then those watchers are closed with 1012 and a reason naming `resume=<last seq sent>`.
@@ -22,6 +22,7 @@ balancer tries the next replica, which has it with the frames from `resume + 1` 
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from typing import TYPE_CHECKING
 
@@ -58,7 +59,8 @@ def adopt(state: ServerState, body: AdoptSession) -> SessionCreated:
 
 async def drain(state: ServerState, target: str) -> DrainReport:
     state.draining = True
-    key = state.settings.admin_key or ""
+    secret = state.settings.admin_key  # the same key on every replica
+    key = "" if secret is None else secret.get_secret_value()
     moved: list[str] = []
     failed: list[MoveFailure] = []
     headers = {"X-Admin-Key": key}
@@ -77,17 +79,18 @@ async def drain(state: ServerState, target: str) -> DrainReport:
 async def _move(state: ServerState, http: httpx.AsyncClient, session_id: str) -> bool:
     """Move one session; False if it ended before its turn. Raises MoveError."""
 
-    def freeze() -> tuple[Session, dict[str, object]] | None:
+    def freeze() -> tuple[Session, snapshot.Capture] | None:
         session = state.engine.sessions.pop(session_id, None)
         if session is None:
             return None  # deleted or expired meanwhile
         state.moving.add(session_id)
-        return session, snapshot.take(session, state.model, history=True)
+        return session, snapshot.capture(session, state.model)
 
     frozen = await state.run_locked(freeze)
     if frozen is None:
         return False
-    session, data = frozen
+    session, captured = frozen
+    data = await asyncio.to_thread(captured.with_history)  # the frames, out of the lock
     body = {"id": session.id, "token": session.token, "snapshot": data}
     try:
         r = await http.post("/admin/sessions", json=body)

@@ -88,8 +88,10 @@ class Engine:
         backend: Backend = "torch",
         threads: int = 1,
         capacity_budget: float = BUDGET,
+        control_rate: float = 60.0,
     ) -> None:
         self.model = model
+        self.control_rate = control_rate  # live commands applied per session per second
         self.metrics = metrics
         self.device = torch.device(device)
         self.max_batch = max_batch
@@ -363,14 +365,13 @@ class Engine:
         return True
 
     def _apply_controls(self, live: list[Session]) -> None:
-        """Under the lock: each session's newest WebSocket command (steering.py), before the
-        step that answers it; one that fails is logged and dropped, the session goes on."""
+        """Under the lock: each session's newest pending command (steering.py), before the
+        step that answers it, if its rate allows (ratelimit.py: else it waits, and its sender
+        woke the engine for when it is due); one that fails is logged, the session goes on."""
+        now = time.monotonic()
         for x in live:
-            try:
-                command = x.pending_control.pop()
-            except IndexError:
-                continue
-            if x.closed:
+            command = x.commands.take_due(now, self.control_rate)
+            if command is None or x.closed:
                 continue
             try:
                 rows = self.rows(x.stream)

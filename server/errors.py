@@ -3,12 +3,13 @@
 Status codes (docs/protocol.md section 3): 401 no token, 403 wrong token or API key, 404 unknown
 session, guide or clip, 409 a guide, trajectory or label change too late or overlapping (with
 the earliest frame that can be honoured) or labels for a model without any, 413 too large, 422
-malformed input, 429 at capacity. `responses` declares them in the OpenAPI schema, so that the
-schema names every status a route answers.
+malformed input, 429 at capacity or rate limited (ratelimit.py). `responses` declares them in
+the OpenAPI schema, so that the schema names every status a route answers.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -45,7 +46,8 @@ WHEN = {
     413: "request body over TEDI_MAX_UPLOAD_BYTES, or a clip over its frame limit",
     422: "malformed input: body or parameters, BVH, skeleton, NaN, a refused snapshot",
     429: "at capacity: TEDI_MAX_SESSIONS sessions, TEDI_MAX_GUIDES pending guides, or 32 "
-    "planned label changes",
+    "planned label changes; or rate_limited: more than TEDI_REST_RATE calls a second with "
+    "this session's token",
     503: "the replica is draining, or the session is moving to another replica",
 }
 
@@ -65,14 +67,24 @@ class BodyRefused(StarletteHTTPException):
 
 
 class ApiError(Exception):
-    def __init__(self, status: int, message: str, **details: Any) -> None:
+    """An error answer: `error` is the status's code (CODES) unless given."""
+
+    def __init__(self, status: int, message: str, error: str | None = None, **details: Any) -> None:
         super().__init__(message)
         self.status = status
         self.message = message
+        self.error = error or CODES.get(status, "error")
         self.details = details
 
     def body(self) -> dict[str, Any]:
-        return {"error": CODES.get(self.status, "error"), "message": self.message, **self.details}
+        return {"error": self.error, "message": self.message, **self.details}
+
+    def retry_after(self) -> str | None:
+        """The Retry-After header, in whole seconds: from `retry_after_s` where the error
+        knows when (a rate limit), else 5 s for a 429 or 503."""
+        if "retry_after_s" in self.details:
+            return str(max(1, math.ceil(self.details["retry_after_s"])))
+        return "5" if self.status in (429, 503) else None
 
 
 def error_response(status: int, message: str, **details: Any) -> JSONResponse:
@@ -82,7 +94,8 @@ def error_response(status: int, message: str, **details: Any) -> JSONResponse:
 def install(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, err: ApiError) -> JSONResponse:
-        headers = {"Retry-After": "5"} if err.status in (429, 503) else None
+        retry = err.retry_after()
+        headers = None if retry is None else {"Retry-After": retry}
         return JSONResponse(err.body(), status_code=err.status, headers=headers)
 
     @app.exception_handler(RequestValidationError)

@@ -1,5 +1,6 @@
 """`python -m tedi_server.healthcheck`: exit 0 when the tedi-serve on this machine answers
-GET /healthz with 200 (the image's HEALTHCHECK). A draining replica answers 503: unhealthy.
+GET /livez with 200 (the image's HEALTHCHECK). Liveness, not readiness: a draining or full
+replica is healthy, and only one whose engine thread died (503) is restarted.
 
 It reads TEDI_PORT itself and imports neither torch nor the settings: it runs every few
 seconds next to the server.
@@ -14,7 +15,7 @@ import urllib.request
 
 
 def main() -> int:
-    url = f"http://127.0.0.1:{os.environ.get('TEDI_PORT', '8000')}/healthz"
+    url = f"http://127.0.0.1:{os.environ.get('TEDI_PORT', '8000')}/livez"
     try:
         with urllib.request.urlopen(url, timeout=2) as response:
             return 0 if response.status == 200 else 1

@@ -74,6 +74,17 @@ class Metrics:
         self.controls_applied = Counter(
             "tedi_controls_applied", "Live commands applied (a burst counts once)", registry=r
         )
+        self.controls_dropped = Counter(
+            "tedi_controls_dropped",
+            "Live commands replaced by a newer one before they were applied (the newest wins; "
+            "TEDI_CONTROL_RATE a second per session at most)",
+            registry=r,
+        )
+        self.rate_limited = Counter(
+            "tedi_rest_rate_limited",
+            "REST calls refused with 429 for exceeding TEDI_REST_RATE with one session token",
+            registry=r,
+        )
         self.engine_errors = Counter(
             "tedi_engine_errors", "Engine ticks that raised (see the server log)", registry=r
         )

@@ -175,6 +175,26 @@ class LabelsSet(Labels):
 Vector = tuple[Finite, Finite]
 
 
+class RigInput(Strict):
+    rig: dict[str, Any] = Field(
+        description="names, parents (-1 for a top joint), offsets (x, y, z in the rig's units), "
+        "rest (optional: bind local rotations, w x y z) and root (optional: the joint whose "
+        "world position frames carry; default the one the model's root maps to)"
+    )
+    map: str | dict[str, str] | None = Field(
+        None,
+        description="model joint -> rig joint: a built-in map's name (mixamo, vrm, ue5) or an "
+        "object; null: the built-in map naming most of the rig's joints",
+    )
+
+
+class RigSet(BaseModel):
+    joints: int = Field(description="joints frames on this rig list (the rig's own order)")
+    mapped: dict[str, str] = Field(description="model joint -> rig joint, as used")
+    root: str = Field(description="the rig joint whose world position frames carry")
+    scale: float = Field(description="root path scale: the rig's leg length over the model's")
+
+
 class ControlInput(Strict):
     """PUT /sessions/{id}/control, and the WebSocket's "control" message without its type."""
 
@@ -197,6 +217,16 @@ class ControlSet(BaseModel):
         None, description="the action in force from frame: the gait the speed picked, or yours"
     )
     ramp_frames: int = Field(0, description="frames from frame until the command is reached")
+
+
+class ControlSuperseded(BaseModel):
+    """PUT /sessions/{id}/control (202): the command came within 1/TEDI_CONTROL_RATE s of the
+    previous one and, while it waited for its slot, a newer command (REST or WebSocket)
+    replaced it: it was never applied (the newest wins)."""
+
+    superseded: Literal[True] = True
+    velocity: Pair | None = Field(description="as asked")
+    facing: Pair | None = Field(description="as asked")
 
 
 class ControlStatus(BaseModel):
@@ -260,6 +290,13 @@ class SkeletonOut(BaseModel):
         "wxyz", description="of frames' rotations (a stream may ask quaternion=xyzw)"
     )
     model_hash: str = Field(description="digest of the weights and skeleton, as in the hello")
+    pose: list[tuple[float, float, float, float]] = Field(
+        description="a natural standing pose, each joint's local rotation (w, x, y, z): the "
+        "data's mean; retargeting takes each bone's twist from it"
+    )
+    rigs: list[str] = Field(
+        description="the built-in rigs a stream may ask with ?rig= (besides 'session')"
+    )
 
 
 class ClipOut(BaseModel):
@@ -270,7 +307,10 @@ class ClipOut(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok", "degraded", "draining"]
+    status: Literal["ok", "degraded", "draining", "full"] = Field(
+        description="ok; degraded: the engine thread died; draining: handing its sessions to "
+        "another replica; full (GET /readyz only): no room for one more session"
+    )
     sessions: int
     model_step: int
     device: str

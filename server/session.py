@@ -19,7 +19,7 @@ import secrets
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from torch import Tensor
 
@@ -27,7 +27,11 @@ from tedi_core.sampling.footlock import FootLock
 from tedi_core.sampling.inpainting import Controller, Guide, Trajectory
 from tedi_core.sampling.sampler import Stream
 from tedi_server.frames import Frame
+from tedi_server.ratelimit import CommandSlot, TokenBucket
 from tedi_server.schemas import ControlInput
+
+if TYPE_CHECKING:
+    from tedi_server.rigs import StreamRig
 
 GuideState = Literal["scheduled", "playing", "done", "cancelled"]
 
@@ -97,16 +101,16 @@ class Session:
         self.last_active = time.monotonic()
         self.closed = False
         self.error: str | None = None  # why the engine gave up on this session (closed too)
+        self.rig: StreamRig | None = None  # uploaded with PUT /sessions/{id}/rig (rigs.py)
         self.failures = 0  # consecutive steps of this session that raised on their own
         self.in_flight = 0  # frames stepped and being decoded (engine.py), not yet appended
         self.idle_before = 0.0  # idle time before the latest request (what status reports)
         self.primed = False  # a client came and its lookahead was filled once (starting)
         self.auto_gait = True  # no action set by the client: a command's speed picks it
         self.control: tuple[ControlInput, int] | None = None  # the command in force, its seq
-        # the newest WebSocket command not applied yet: the loop appends, the engine pops (a
-        # deque's append and pop are atomic, so a command sent while the engine takes the last
-        # one is never lost; maxlen 1: the newest replaces an older one)
-        self.pending_control: deque[ControlInput] = deque(maxlen=1)
+        # the newest live command not applied yet, and when the next may be (ratelimit.py)
+        self.commands = CommandSlot()
+        self.rest_calls: TokenBucket | None = None  # its REST calls' bucket, made on first use
         self._changed = asyncio.Event()
 
     # -- frames -----------------------------------------------------------------------------

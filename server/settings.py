@@ -5,9 +5,10 @@ The README's table of settings is this class: keep the two in step.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -33,8 +34,10 @@ class Settings(BaseSettings):
     clips_dir: str | None = Field(
         None, description="extra folder of BVH clips offered by name as primers and guides"
     )
-    api_key: str | None = Field(
-        None, description="if set, POST /sessions needs it in the X-API-Key header"
+    api_key: SecretStr | None = Field(
+        None,
+        description="if set, POST /sessions needs it in the X-API-Key header (a secret: "
+        "printed and dumped as **********)",
     )
     replica: str | None = Field(
         None,
@@ -42,10 +45,10 @@ class Settings(BaseSettings):
         description="this replica's tag behind a load balancer: session ids start with "
         "'<tag>-' and unknown sessions' WebSocket handshakes get HTTP 404 (docs/deploy.md)",
     )
-    admin_key: str | None = Field(
+    admin_key: SecretStr | None = Field(
         None,
         description="if set, enables the admin routes (drain, adopt) with it in the "
-        "X-Admin-Key header",
+        "X-Admin-Key header (a secret, as TEDI_API_KEY)",
     )
     max_sessions: int = Field(
         64, ge=1, description="live sessions at most (429 beyond), whatever the capacity"
@@ -74,6 +77,12 @@ class Settings(BaseSettings):
         gt=0,
         description="a client further behind the session's newest frame than this is closed "
         "(close code 4008); must not exceed history_s",
+    )
+    state_dir: Path | None = Field(
+        None,
+        description="if set, every live session's snapshot is kept in this folder (written at "
+        "most once a second) and a replica sharing it continues the sessions of one that died "
+        "(docs/reliability.md, 'Crash recovery')",
     )
     precision: Literal["auto", "float32", "bfloat16"] = Field(
         "auto",
@@ -117,9 +126,27 @@ class Settings(BaseSettings):
         9000, ge=1, description="longest primer, in frames after resampling"
     )
     max_message_bytes: int = Field(
-        64 * 1024, ge=1024, description="largest WebSocket message a client may send"
+        64 * 1024,
+        ge=1024,
+        description="largest WebSocket message a client may send (1009 beyond; uvicorn's own "
+        "ws_max_size is this plus 4 KiB, so that it never buffers a larger one)",
     )
     max_clients_per_session: int = Field(8, ge=1, description="WebSocket watchers per session")
+    control_rate: float = Field(
+        60.0,
+        gt=0,
+        description="live commands applied per session per second at most, REST and WebSocket "
+        "together; more are coalesced, the newest wins (docs/protocol.md, 'Live control')",
+    )
+    rest_rate: float = Field(
+        120.0,
+        ge=0,
+        description="REST calls per session token per second, sustained (429 with Retry-After "
+        "beyond; 0: no limit)",
+    )
+    rest_burst: int = Field(
+        240, ge=1, description="REST calls a session token may make at once, above rest_rate"
+    )
     foot_lock: bool = Field(
         True,
         description="keep planted feet in place (contact-driven leg IK, "

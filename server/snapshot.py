@@ -1,4 +1,4 @@
-"""A session's complete state as JSON, and a session rebuilt from it (drain and move servers).
+"""A session's complete state as JSON, and a session rebuilt from it (drain, move, recovery).
 
 The snapshot holds the stream (noisy buffer, levels, random generator state, pins, pending
 pins, the labels of the buffer's frames, the label plan, the guidance scale, the live command),
@@ -9,11 +9,13 @@ frames the original would have emitted next, bit for bit, on any server running 
 (checked by the model's step and data fingerprint). Frames already emitted are not part of it
 (a client resumes from `next_seq`) unless it is taken with `history=True`: then it also holds
 the session's recent frames, so that a client of a session moved to another server resumes from
-the last seq it saw, as on the original (drain.py).
+the last seq it saw, as on the original (drain.py), or on the replica that continues it after
+its own replica died (recovery.py).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,6 +45,25 @@ def take(session: Session, model: TediModel, history: bool = False) -> dict[str,
     if history:
         data["history"] = _history_to_json(list(session.ring))
     return data
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A snapshot with its history still as frames, so that the engine lock is held only for
+    the stream's small tensors: a frame is never changed once in the ring, so the frames may be
+    encoded after the lock is released, in another thread (recovery.py)."""
+
+    data: dict[str, Any]  # take(session, model) without history
+    frames: list[Frame]  # the ring's frames, next_seq - len(frames) .. next_seq - 1
+
+    def with_history(self) -> dict[str, Any]:
+        """What take(..., history=True) returns for the same session; no lock needed."""
+        return {**self.data, "history": _history_to_json(self.frames)}
+
+
+def capture(session: Session, model: TediModel) -> Capture:
+    """Call under the engine lock: the snapshot and a copy of the ring's list of frames."""
+    return Capture(_take(session, model), list(session.ring))
 
 
 def _take(session: Session, model: TediModel) -> dict[str, Any]:

@@ -33,6 +33,7 @@ from tedi_server.hardware import describe_cpu
 from tedi_server.inputs import motion_features
 from tedi_server.metrics import Metrics
 from tedi_server.origins import OriginPolicy
+from tedi_server.rigs import ModelRigs
 from tedi_server.schemas import CreateSession, Health, MotionInput, SessionCreated
 from tedi_server.session import Session, history_frames, new_session_id
 from tedi_server.settings import Settings
@@ -51,14 +52,19 @@ class ServerState:
     draining: bool = False  # set by POST /admin/drain: no new sessions (drain.py)
     moving: set[str] = field(default_factory=set)  # ids being handed to another replica
     moved: set[str] = field(default_factory=set)  # ids handed over (their watchers get 1012)
+    # ids restored from TEDI_STATE_DIR after their replica died -> the snapshot's next_seq
+    # (recovery.py; a resume past it is regenerated, stream.py)
+    recovered: dict[str, int] = field(default_factory=dict)
     origins: OriginPolicy = field(init=False)  # who may open a stream (TEDI_ORIGINS)
     units: Units = field(init=False)  # the model's units (conventions.py)
     model_hash: str = field(init=False)  # its weights' and skeleton's digest, in every hello
+    rigs: ModelRigs = field(init=False)  # the rigs frames can be retargeted onto (rigs.py)
 
     def __post_init__(self) -> None:
         self.origins = OriginPolicy.parse(self.settings.origins)
         self.units = model_units(self.model)
         self.model_hash = model_hash(self.model)
+        self.rigs = ModelRigs(self.model)
 
     def token_ok(self, session: Session, token: str) -> bool:
         return hmac.compare_digest(session.token.encode(), token.encode())

@@ -8,10 +8,11 @@ next one out. Here it gets a session's numbering and its gait:
   no action set by the client, the commanded speed picks the action (standing, walk, run,
   dash), relabelled from the command's first frame on. An action the client sets
   (PUT labels, or at creation) wins until it sets the action back to none.
-- Commands sent over the WebSocket are coalesced: each connection keeps only the newest it has
-  received (`Session.pending_control`), and the engine applies it under its lock right before
-  its next step, so a burst of 30 Hz messages costs one command per step and never delays a
-  frame. No forward pass is added: a command only changes what is written into the buffer.
+- Commands are coalesced: a session keeps only the newest one not applied yet
+  (`Session.commands`, ratelimit.py), applied at most TEDI_CONTROL_RATE a second; the engine
+  applies a WebSocket one under its lock right before its next step, so a burst of 30 Hz
+  messages costs one command per step and never delays a frame. No forward pass is added: a
+  command only changes what is written into the buffer.
 """
 
 from __future__ import annotations

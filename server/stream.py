@@ -1,20 +1,22 @@
 """The frame stream of a session over one WebSocket (docs/protocol.md, "Stream").
 
     WS /sessions/{id}/stream?token=T&format=msgpack|json&positions=false&pace=realtime|fast
-                            &resume=SEQ&units=cm|m&quaternion=wxyz|xyzw
+                            &resume=SEQ&units=cm|m&quaternion=wxyz|xyzw&rig=NAME|session
 
 The server sends a "hello" message, then one "frame" message per frame in seq order, with no
-gap: from `resume + 1` when given (the last seq the client saw), else from the session's next
-frame. `pace=realtime` sends each frame at its stream time against the wall clock (a client
+gap: from `resume + 1` when given (the last seq the client saw; after a crash it may be past
+the frames a recovered session has regenerated so far: `start_of`), else from the session's
+next frame. `pace=realtime` sends each frame at its stream time against the wall clock (a client
 that falls behind gets the late frames at once); `pace=fast` sends as fast as the client reads.
-`units` and `quaternion` convert the frames from the model's conventions (conventions.py).
+`units` and `quaternion` convert the frames from the model's conventions (conventions.py);
+`rig` sends them on a built-in rig or the session's uploaded one (rigs.py).
 Generation follows the leading client (session.py), so a slow reader makes its session wait
 and loses nothing. Close codes are CLOSE_* below.
 
 The client may send text messages: `{"type": "control", ...}` steers the session (steering.py;
-the newest one received is applied before the engine's next step); a refused one is answered
-with an "error" message in the stream's format, and the stream goes on. Other messages are
-read and ignored.
+the newest one received is applied before the engine's next step, at most TEDI_CONTROL_RATE a
+second: ratelimit.py); a refused one is answered with an "error" message in the stream's
+format, and the stream goes on. Other messages are read and ignored.
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from typing import TYPE_CHECKING
 
 from fastapi import WebSocket, WebSocketDisconnect
 
-from tedi_server import steering
+from tedi_server import ratelimit, steering
 from tedi_server.conventions import WireConventions, parse_conventions
 from tedi_server.frames import WireFormat, encode
+from tedi_server.rigs import SESSION, StreamRig
 from tedi_server.session import Session
 
 if TYPE_CHECKING:
@@ -55,6 +58,12 @@ class Wire:
     format: WireFormat
     positions: bool  # send every joint's global position too
     conventions: WireConventions  # units and quaternion order
+    rig: StreamRig | None = None  # the rig frames are retargeted onto; None: the model's own
+
+    @property
+    def scale(self) -> float:
+        """Model units to wire units (an uploaded rig's frames keep the rig's own units)."""
+        return self.conventions.scale if self.rig is None or self.rig.model_units else 1.0
 
 
 BATCH = 64  # frames taken from the ring per wake-up
@@ -73,6 +82,7 @@ async def serve_stream(
     resume_arg: str | None,
     units: str | None = None,
     quaternion: str = "wxyz",
+    rig_arg: str | None = None,
 ) -> None:
     await ws.accept()
     session = state.engine.sessions.get(session_id)
@@ -98,6 +108,11 @@ async def serve_stream(
         await ws.close(CLOSE_INVALID, str(err))
         return
     try:
+        rig = _stream_rig(state, session, rig_arg, units)
+    except ValueError as err:
+        await ws.close(CLOSE_INVALID, str(err)[:120])
+        return
+    try:
         resume = None if resume_arg is None else int(resume_arg)
     except ValueError:
         await ws.close(CLOSE_INVALID, "resume must be an integer: the last seq received")
@@ -110,27 +125,17 @@ async def serve_stream(
     # tens of ms), and every other request and stream with it. None is needed: the ring only
     # grows at its end (and drops its oldest frames), next_seq only grows, and each is read
     # once, so the first seq chosen is the one a client connecting a moment earlier would get.
-    if resume is None:
-        cursor = session.live_seq()
-    else:
-        cursor = resume + 1
-        oldest = session.oldest_seq()
-        if cursor < oldest or cursor > session.next_seq:
-            reason = (
-                f"frame {cursor} is no longer kept (oldest {oldest})"
-                if cursor < oldest
-                else f"frame {cursor} was never generated (next {session.next_seq})"
-            )
-            cursor = -1
-    client = session.add_client(cursor, pace == "realtime") if cursor >= 0 else -1
-    if client < 0:
-        await ws.close(CLOSE_GONE, reason)
+    window = max(1, math.floor(state.settings.max_lag_s * session.fps))
+    start = start_of(session, resume, state.recovered.get(session.id), window)
+    if isinstance(start, str):
+        await ws.close(CLOSE_GONE, start)
         return
+    client = session.add_client(start.cursor, pace == "realtime")
     state.metrics.clients.inc()
     state.engine.wake()
     outbox: asyncio.Queue[dict[str, object]] = asyncio.Queue(maxsize=OUTBOX)
     sender = asyncio.create_task(
-        _send_frames(ws, state, session, client, Wire(fmt, positions, wire), cursor, outbox)
+        _send_frames(ws, state, session, client, Wire(fmt, positions, wire, rig), start, outbox)
     )
     reader = asyncio.create_task(_read_incoming(ws, state, session, outbox))
     watchdog = asyncio.create_task(_watch_lag(state, session, client))
@@ -159,11 +164,11 @@ async def _send_frames(
     session: Session,
     client: int,
     out: Wire,
-    cursor: int,
+    start: Start,
     outbox: asyncio.Queue[dict[str, object]],
 ) -> None:
-    realtime, fmt = session.clients[client].realtime, out.format
-    await _send(ws, encode(_hello(state, session, cursor, out), fmt))
+    realtime, fmt, cursor = session.clients[client].realtime, out.format, start.cursor
+    await _send(ws, encode(_hello(state, session, start, out), fmt))
     # Pacing: frames before the live point (a resume's backlog) go at once; from there on each
     # frame goes at its stream time, counted from when the client reached the live point.
     live = session.live_seq()
@@ -188,19 +193,61 @@ async def _send_frames(
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(changed.wait(), timeout=1.0)
             continue
-        for frame in frames:
+        messages = (
+            out.rig.messages(frames, out.positions, out.scale, out.conventions.xyzw)
+            if out.rig is not None
+            else None
+        )
+        for i, frame in enumerate(frames):
             if realtime and frame.seq >= live:
                 if clock_start is None:
                     clock_start = time.monotonic() - (frame.seq - live) / session.fps
                 delay = clock_start + (frame.seq - live) / session.fps - time.monotonic()
                 if delay > 0:
                     await asyncio.sleep(delay)
-            await _send(ws, encode(frame.message(out.positions, out.conventions), fmt))
+            message = (
+                frame.message(out.positions, out.conventions) if messages is None else messages[i]
+            )
+            await _send(ws, encode(message, fmt))
             cursor = frame.seq + 1
             session.clients[client].cursor = cursor
             session.sent_seq = max(session.sent_seq, cursor)
             state.metrics.frames_sent.inc()
             state.engine.wake()
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where a connection's frames begin, and what a resume after a crash cost."""
+
+    cursor: int  # the seq of the first frame it sends
+    regenerated: int = 0  # frames from the recovered snapshot's next_seq to `resume`, made again
+    lost: int = 0  # frames from `resume + 1` on that are no longer kept, never to be sent
+
+
+def start_of(
+    session: Session, resume: int | None, recovered: int | None, window: int
+) -> Start | str:
+    """The start of a new connection, or why its `resume` is refused (close 4410).
+
+    `recovered`: the next_seq of the snapshot the session was restored from after its
+    replica died (recovery.py), or None. A resume at most `window` frames past it names a
+    frame of the dead replica's time, which may be past the frames regenerated so far: the
+    connection starts there all the same, and the engine generates up to it (the client's
+    cursor leads the generation) without sending the frames between, which the client has.
+    Such a resume is not refused for its age either: frames no longer kept count as lost."""
+    if resume is None:
+        return Start(session.live_seq())
+    cursor, oldest, upcoming = resume + 1, session.oldest_seq(), session.next_seq
+    if recovered is not None and cursor <= recovered + window:
+        if cursor < oldest:
+            return Start(oldest, lost=oldest - cursor)
+        return Start(cursor, regenerated=max(0, cursor - recovered))
+    if cursor < oldest:
+        return f"frame {cursor} is no longer kept (oldest {oldest})"
+    if cursor > upcoming:
+        return f"frame {cursor} was never generated (next {upcoming})"
+    return Start(cursor)
 
 
 async def _watch_lag(state: ServerState, session: Session, client: int) -> str | None:
@@ -246,9 +293,13 @@ async def _read_incoming(
                 if not outbox.full():  # a flood of bad messages is answered in part
                     outbox.put_nowait({"type": "error", "for": "control", "message": str(err)})
                 continue
-            session.pending_control.append(command)
             session.touch()
-            state.engine.wake()  # applied at its next tick, due or not
+            dropped, wake = session.commands.offer(command)
+            if dropped:  # the one it replaced was never applied
+                state.metrics.controls_dropped.inc()
+            if wake:  # the engine applies it at the tick when it is due
+                due = session.commands.due_in(time.monotonic(), state.settings.control_rate)
+                ratelimit.wake_when_due(state.engine.wake, due)
     except (WebSocketDisconnect, RuntimeError):
         return
 
@@ -260,13 +311,30 @@ async def _send(ws: WebSocket, data: bytes | str) -> None:
         await ws.send_text(data)
 
 
-def _hello(state: ServerState, session: Session, cursor: int, out: Wire) -> dict[str, object]:
-    return {
+def _stream_rig(
+    state: ServerState, session: Session, name: str | None, units: str | None
+) -> StreamRig | None:
+    """The rig a stream asked for; ValueError says what is wrong with the ask."""
+    if name is None:
+        return None
+    if name != SESSION:
+        return state.rigs.named(name)
+    if session.rig is None:
+        raise ValueError(f"rig=session: no rig uploaded (PUT /sessions/{session.id}/rig)")
+    if units is not None:
+        raise ValueError("an uploaded rig's frames are in the rig's own units: drop units=")
+    return session.rig
+
+
+def _hello(state: ServerState, session: Session, start: Start, out: Wire) -> dict[str, object]:
+    hello = {
         "type": "hello",
         "session": session.id,
         "fps": session.fps,
         "frames_per_step": session.s,
-        "next_seq": cursor,
+        "next_seq": start.cursor,
+        "regenerated": start.regenerated,
+        "lost": start.lost,
         "format": out.format,
         "positions": out.positions,
         "units": out.conventions.units,
@@ -274,3 +342,8 @@ def _hello(state: ServerState, session: Session, cursor: int, out: Wire) -> dict
         "model_hash": state.model_hash,
         "protocol": 1,
     }
+    if out.rig is not None:
+        hello["rig"] = out.rig.describe(out.scale)
+        if not out.rig.model_units:
+            hello["units"] = "rig"
+    return hello

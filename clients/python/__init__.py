@@ -1,10 +1,10 @@
 """TEDi Stream Python client: sessions over REST, frames over a WebSocket, BVH/glTF recording.
 
-Needs numpy, httpx, websockets, msgpack and pygltflib (and tqdm for the CLI), no torch: it is
-its own distribution, `pip install ./clients/python` (tedi-stream-client). The protocol is
-docs/protocol.md.
+Needs numpy, httpx, websockets, msgpack, pygltflib and python-osc (and tqdm for the CLI), no
+torch: it is its own distribution, `pip install ./clients/python` (tedi-stream-client). The
+protocol is docs/protocol.md. Retargeting onto your rig: retarget.py and rigs.py; VMC: vmc.py.
 
-    from tedi_client import Client, Clip
+    from tedi_client import Client, Clip, load_rig
 
     with Client("http://127.0.0.1:8000") as client:
         session = client.create_session(seed=42)
@@ -15,6 +15,9 @@ docs/protocol.md.
             ...
         session.record("walk.bvh", count=300)
         session.record("walk.glb", count=300)  # binary glTF instead (by the suffix)
+        session.record("mine.glb", count=300, rig=load_rig("character.glb"))  # on your rig
+        for frame in session.frames(count=300, rig="vrm"):  # retargeted by the server
+            ...
         session.delete()
 
 `AsyncClient` and `AsyncSession` are the same API for asyncio (`async for frame in
@@ -65,7 +68,8 @@ from tedi_client.records import (
     Skeleton,
     TrajectorySpan,
 )
-from tedi_client.retarget import BUILTIN_MAPS, Retarget, TargetRig, read_name_map
+from tedi_client.retarget import BUILTIN_MAPS, Retarget, TargetRig, read_name_map, retarget_for
+from tedi_client.rigs import load_rig, rig_from_json, rig_to_json
 from tedi_client.stream import FrameStream, StreamOptions
 from tedi_client.sync import Client, FrameIterator, Session
 
@@ -116,7 +120,11 @@ __all__ = [
     "Unauthorized",
     "format_bvh",
     "format_glb",
+    "load_rig",
     "read_name_map",
+    "retarget_for",
+    "rig_from_json",
+    "rig_to_json",
     "write_bvh",
     "write_glb",
     "write_recording",

@@ -8,6 +8,7 @@
     tedi-client status SESSION_ID --token=TOKEN
     tedi-client switch SESSION_ID --token=TOKEN --action walk --frame 300
     tedi-client drive clients/python/examples/drive.json --out drive.bvh
+    tedi-client vmc --session SESSION_ID --token=TOKEN --port 39539
 
 Tokens may begin with "-": pass them as --token=TOKEN, which is how this tool prints them.
 
@@ -38,8 +39,18 @@ from tedi_client.errors import Conflict, TediError
 from tedi_client.frames import ErrorMessage, Frame
 from tedi_client.inputs import KEEP, Clip, Trajectory
 from tedi_client.recording import write_recording
-from tedi_client.records import ControlInfo
+from tedi_client.records import ControlInfo, Skeleton
+from tedi_client.retarget import (
+    BUILTIN_MAPS,
+    Retarget,
+    TargetRig,
+    guess_name_map,
+    read_name_map,
+    retarget_for,
+)
+from tedi_client.rigs import load_rig
 from tedi_client.sync import Client, FrameIterator, Session
+from tedi_client.vmc import DEFAULT_HOST, DEFAULT_PORT, VmcPoser, VmcSender
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -52,7 +63,7 @@ class InputError(Exception):
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("watch", "drive") and (args.session is None) != (args.token is None):
+    if args.command in ("watch", "drive", "vmc") and (args.session is None) != (args.token is None):
         parser.error(
             f"{args.command}: give both --session and --token, or neither for a new session"
         )
@@ -109,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     labels.set_defaults(run=_labels)
     _switch_parser(commands)
     _drive_parser(commands)
+    _vmc_parser(commands)
     return parser
 
 
@@ -179,9 +191,55 @@ def _record_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]
         "--fast", action="store_true", help="as fast as the server generates, not in real time"
     )
     p.add_argument("--keep", action="store_true", help="keep the session and print its token")
+    _rig_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar and no notes")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=_record)
+
+
+def _rig_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--rig",
+        metavar="NAME|FILE",
+        help="write the recording on another rig: a built-in one (mixamo, vrm, ue5: T-pose, "
+        "identity binds) or your character's .glb, .gltf, .bvh or rig .json",
+    )
+    p.add_argument(
+        "--rig-map",
+        metavar="FILE.json",
+        help='joint names {"model joint": "rig joint" or null} over the built-in map that '
+        "fits the rig",
+    )
+
+
+def _retarget_of(args: argparse.Namespace, skeleton: Skeleton) -> Retarget | None:
+    """The retarget --rig and --rig-map ask for (None: no --rig); InputError says what is
+    wrong with them."""
+    if args.rig is None:
+        if args.rig_map is not None:
+            raise InputError("--rig-map needs --rig")
+        return None
+    try:
+        rig = args.rig if args.rig in BUILTIN_MAPS else load_rig(args.rig)
+        names = None
+        if args.rig_map is not None:
+            names = read_name_map(args.rig_map, _base_map(skeleton, rig))
+        return retarget_for(skeleton, rig, names)
+    except OSError as err:
+        raise InputError(f"cannot read {err.filename}: {err.strerror}") from err
+    except ValueError as err:
+        raise InputError(f"--rig: {err}") from err
+
+
+def _base_map(skeleton: Skeleton, rig: str | TargetRig) -> dict[str, str]:
+    """The map --rig-map overrides: the built-in rig's, or the built-in one that fits the
+    loaded rig best (none: an empty map, which --rig-map then fills)."""
+    if isinstance(rig, str):
+        return BUILTIN_MAPS[rig]
+    try:
+        return guess_name_map(skeleton, rig)
+    except ValueError:
+        return {}
 
 
 def _watch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -267,6 +325,7 @@ def _drive_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser])
         "--token", help="the existing session's token (write --token=T: it may begin with -)"
     )
     _new_session_options(p)
+    _rig_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=_drive)
 
@@ -311,13 +370,14 @@ def _record(client: Client, args: argparse.Namespace) -> int:
     count = round(args.seconds * skeleton.fps)
     if count < 1:
         raise InputError(f"--seconds {args.seconds} is less than one frame")
+    retarget = _retarget_of(args, skeleton)
     session = _new_session(client, args, steering.primer)
     frames: list[Frame] = []
     try:
         _steer(session, steering, args.quiet)
         interrupted = _read(session, count, args, frames)
         if frames:
-            write_recording(args.out, skeleton, frames)
+            write_recording(args.out, skeleton, frames, retarget)
     finally:
         if not args.keep:
             _delete_quietly(session)
@@ -664,6 +724,7 @@ def _drive(client: Client, args: argparse.Namespace) -> int:
     units = info.units or "units"
     _check_speeds(args.script, script, info, units)
     skeleton = client.skeleton()
+    retarget = _retarget_of(args, skeleton)
     fps = skeleton.fps
     count = max(1, round((script[-1].t + args.tail) * fps) + 1)
     session, created = _session_of(client, args, "driving")
@@ -672,7 +733,7 @@ def _drive(client: Client, args: argparse.Namespace) -> int:
     try:
         interrupted = _drive_frames(session, script, count, fps, args, frames, sent, units)
         if args.out is not None and frames:
-            write_recording(args.out, skeleton, frames)
+            write_recording(args.out, skeleton, frames, retarget)
     finally:
         if created:
             _delete_quietly(session)
@@ -777,4 +838,73 @@ def _drive_line(sent: Sent, units: str) -> str:
 def _status(client: Client, args: argparse.Namespace) -> int:
     status = client.session(args.session, args.token).status()
     print(json.dumps(dataclasses.asdict(status), indent=2))
+    return 0
+
+
+# -- vmc ------------------------------------------------------------------------------------
+def _vmc_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = commands.add_parser(
+        "vmc",
+        help="relay a session's frames to a VMC receiver (VSeeFace, VirtualMotionCapture, ...)",
+        description="Stream a session (--session and --token, or a new one, deleted at the "
+        "end) in real time and send each frame to --host:--port as a VMC protocol bundle "
+        "(OSC over UDP): the VRM humanoid's bones, retargeted from the model's skeleton, in "
+        "Unity's axes and metres (clients/python/vmc.py). Runs until Ctrl-C or --seconds.",
+    )
+    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
+    p.add_argument(
+        "--token", help="the existing session's token (write --token=T: it may begin with -)"
+    )
+    p.add_argument(
+        "--host", default=DEFAULT_HOST, help="the VMC receiver's host (default: %(default)s)"
+    )
+    p.add_argument(
+        "--port",
+        type=_udp_port,
+        default=DEFAULT_PORT,
+        help="the VMC receiver's UDP port (default: %(default)s)",
+    )
+    p.add_argument(
+        "--seconds", type=float, help="stop after this much stream time (default: at Ctrl-C)"
+    )
+    _new_session_options(p)
+    p.set_defaults(run=_vmc)
+
+
+def _udp_port(text: str) -> int:
+    if not text.isdigit() or not 0 < int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"expected a UDP port, 1 to 65535, got {text!r}")
+    return int(text)
+
+
+def _vmc(client: Client, args: argparse.Namespace) -> int:
+    skeleton = client.skeleton()
+    try:
+        poser = VmcPoser.for_skeleton(skeleton)
+    except ValueError as err:
+        raise InputError(
+            f"vmc: the server's skeleton does not fit the VRM humanoid: {err}"
+        ) from err
+    where = f"{args.host}:{args.port}"
+    try:
+        sender = VmcSender(poser, args.host, args.port)
+    except OSError as err:
+        raise InputError(f"vmc: cannot send to {where}: {err}") from err
+    count = None if args.seconds is None else max(1, round(args.seconds * skeleton.fps))
+    session, created = _session_of(client, args, "relaying")
+    print(f"VMC to {where}: {len(poser.bones)} bones ({', '.join(poser.bones)})", file=sys.stderr)
+    try:
+        with session.frames(pace="realtime", count=count) as stream:
+            for frame in stream:
+                sender.send(frame)
+    except KeyboardInterrupt:
+        pass
+    except OSError as err:  # from the UDP socket: the stream's own end in TediErrors
+        raise InputError(f"vmc: cannot send to {where}: {err}") from err
+    finally:
+        sender.close()
+        if created:
+            _delete_quietly(session)
+    seconds = sender.sent / skeleton.fps
+    print(f"relayed {sender.sent} frames ({seconds:.1f} s) of session {session.id} to {where}")
     return 0

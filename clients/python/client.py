@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import os
 import weakref
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Any
 from urllib.parse import quote
@@ -51,6 +51,8 @@ from tedi_client.records import (
     Skeleton,
     TrajectorySpan,
 )
+from tedi_client.retarget import TargetRig, retarget_for
+from tedi_client.rigs import rig_to_json
 from tedi_client.stream import FrameStream, Pace, StreamOptions
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -284,7 +286,9 @@ class AsyncSession:
         direction [x, z] the body faces (None: where it goes); both None hands the motion back
         to the model. For 30 commands a second, FrameStream.steer sends them on the stream.
 
-        ControlSet.frame: the first frame that answers. Invalid (422): a speed over the limit
+        ControlSet.frame: the first frame that answers; None with `superseded` when a newer
+        command replaced this one before it was applied (more than the server's
+        TEDI_CONTROL_RATE a second: the newest wins). Invalid (422): a speed over the limit
         (the message says it; AsyncClient.control_info too); ValueError: not two finite numbers.
         """
         return ControlSet.from_json(
@@ -301,24 +305,52 @@ class AsyncSession:
         count: int | None = None,
         max_retries: int = 5,
         retry_delay_s: float = 0.25,
+        rig: str | None = None,
     ) -> FrameStream:
         """The session's frames, resumed across dropped connections (stream.py).
 
         resume: the last seq already seen, to start at the one after; count: stop after that
-        many frames (None: until the session ends).
+        many frames (None: until the session ends); rig: frames retargeted by the server onto
+        a built-in rig ("vrm", "mixamo", "ue5") or the uploaded one ("session", upload_rig).
         """
         options = StreamOptions(
-            pace, positions, format, max_retries, retry_delay_s, self.client.timeout_s
+            pace, positions, format, max_retries, retry_delay_s, self.client.timeout_s, rig=rig
         )
         return self.client.stream(self.path, self.token, options, resume=resume, count=count)
 
     async def record(
-        self, path: str | os.PathLike[str], count: int, *, pace: Pace = "fast"
+        self,
+        path: str | os.PathLike[str],
+        count: int,
+        *,
+        pace: Pace = "fast",
+        rig: str | TargetRig | None = None,
+        names: Mapping[str, str] | None = None,
     ) -> Sequence[Frame]:
         """Read `count` frames and write them to `path`, a binary glTF file if it ends with
-        .glb, else a BVH file (recording.py); returns the frames."""
+        .glb, else a BVH file (recording.py); returns the frames (on the model's skeleton).
+
+        rig: write the file on a built-in rig ("vrm", "mixamo", "ue5") or a loaded one
+        (tedi_client.rigs.load_rig), retargeted here (retarget.py); names: its joint map.
+        """
         skeleton = await self.client.skeleton()
+        retarget = None if rig is None else retarget_for(skeleton, rig, names)
         async with self.frames(pace=pace, count=count) as stream:
             frames = [frame async for frame in stream]
-        write_recording(path, skeleton, frames)
+        write_recording(path, skeleton, frames, retarget)
         return frames
+
+    async def upload_rig(
+        self, rig: TargetRig, names: str | Mapping[str, str] | None = None
+    ) -> dict[str, Any]:
+        """PUT /sessions/{id}/rig: streams with rig="session" come on `rig` from now on.
+
+        names: a built-in map's name, {model joint: rig joint}, or None (the built-in map
+        naming most of the rig's joints). Returns what the server uses: joints, mapped, root,
+        scale.
+        """
+        body = {
+            "rig": rig_to_json(rig),
+            "map": names if isinstance(names, str | None) else dict(names),
+        }
+        return dict(await self._call("PUT", "/rig", body))

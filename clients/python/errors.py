@@ -132,9 +132,18 @@ class StreamClosed(StreamError):
 
 
 class StreamLost(StreamError):
-    """The connection dropped and `attempts` reconnections in a row failed."""
+    """The connection dropped and `attempts` reconnections in a row failed: `cause` says how
+    the last one ended, `code` and `reason` are its close code and reason (None where it could
+    not connect at all)."""
 
-    def __init__(self, attempts: int, next_seq: int | None, cause: str) -> None:
+    def __init__(
+        self,
+        attempts: int,
+        next_seq: int | None,
+        cause: str,
+        code: int | None = None,
+        reason: str | None = None,
+    ) -> None:
         where = f" (next frame {next_seq})" if next_seq is not None else ""
         super().__init__(
             f"the stream was lost{where} and {attempts} reconnection attempts failed: {cause}"
@@ -142,3 +151,5 @@ class StreamLost(StreamError):
         self.attempts = attempts
         self.next_seq = next_seq
         self.cause = cause
+        self.code = code
+        self.reason = reason

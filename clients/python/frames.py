@@ -66,6 +66,10 @@ class Hello:
     format: str
     positions: bool
     protocol: int
+    units: str | None = None  # of root and positions ("rig": an uploaded rig's own)
+    rig: dict[str, Any] | None = None  # the rig frames are on: names, parents, offsets, ...
+    regenerated: int = 0  # frames remade after a crash before this stream's first (docs)
+    lost: int = 0  # frames asked for (resume) that no longer exist
 
     @classmethod
     def from_message(cls, msg: dict[str, Any]) -> Hello:
@@ -77,6 +81,10 @@ class Hello:
             format=str(msg["format"]),
             positions=bool(msg["positions"]),
             protocol=int(msg["protocol"]),
+            units=None if msg.get("units") is None else str(msg["units"]),
+            rig=msg.get("rig"),
+            regenerated=int(msg.get("regenerated", 0)),
+            lost=int(msg.get("lost", 0)),
         )
 
 

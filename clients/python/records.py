@@ -43,6 +43,7 @@ class Skeleton:
     frames_per_step: tuple[int, ...]  # the values sessions may be created with
     contacts: tuple[str, ...]  # the order of a frame's contacts
     units: str | None = None  # of offsets and root ("cm", "m"); None: the server did not say
+    pose: np.ndarray | None = None  # (J, 4) a natural pose (w, x, y, z); None: not given
 
     @property
     def num_joints(self) -> int:
@@ -60,6 +61,9 @@ class Skeleton:
             frames_per_step=tuple(int(s) for s in data["frames_per_step"]),
             contacts=tuple(str(c) for c in data["contacts"]),
             units=None if data.get("units") is None else str(data["units"]),
+            pose=None
+            if data.get("pose") is None
+            else np.array(data["pose"], dtype=np.float64).reshape(-1, 4),
         )
 
 
@@ -211,22 +215,29 @@ class LabelSet:
 class ControlSet:
     """PUT /sessions/{id}/control: the command answers from seq `frame` on, reached over
     `ramp_frames` frames; `action` is the action label in force from `frame` (the gait the
-    speed picked, or the client's own; None: no label, or a model that takes none)."""
+    speed picked, or the client's own; None: no label, or a model that takes none).
 
-    frame: int
+    `superseded` (202): the command came faster than the server's TEDI_CONTROL_RATE and a
+    newer one replaced it while it waited for its slot; it was never applied (`frame` None).
+    """
+
+    frame: int | None
     velocity: tuple[float, float] | None  # as asked: the root's ground velocity (units/s)
     facing: tuple[float, float] | None  # as asked: the direction the body faces
     action: str | None
     ramp_frames: int
+    superseded: bool = False
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ControlSet:
+        frame = data.get("frame")
         return cls(
-            int(data["frame"]),
+            None if frame is None else int(frame),
             _pair(data.get("velocity")),
             _pair(data.get("facing")),
             data.get("action"),
             int(data.get("ramp_frames", 0)),
+            bool(data.get("superseded", False)),
         )
 
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -181,6 +181,7 @@ class TargetRig:
     offsets: np.ndarray  # (Jt, 3) rest translations in the parent's frame
     root: int  # the joint whose world position the output carries
     rest: np.ndarray | None = None  # (Jt, 4) bind local rotations (w, x, y, z); None: identity
+    units: str | None = None  # of offsets ("cm", "m", ...); None: the file did not say
 
     @classmethod
     def from_rig(cls, rig: Rig, rest: np.ndarray | None = None) -> TargetRig:
@@ -256,6 +257,11 @@ class Retarget:
         dst = _chain_length(self.target, self.target.names.index(names[foot]))
         return dst / src
 
+    @property
+    def names(self) -> dict[str, str]:
+        """The name map in use: source joint -> target joint."""
+        return {self.source.names[s]: self.target.names[t] for s, t in self._pairs.tolist()}
+
     def apply(self, root: np.ndarray, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) world root, (N, J, 4) local rotations -> (N, 3) target root, (N, Jt, 4).
 
@@ -272,7 +278,7 @@ class Retarget:
         mapped[self._pairs[:, 1]] = np.arange(len(self._pairs))
         world_t = np.empty((*rotations.shape[:-2], len(parents), 4))  # (N, Jt, 4)
         local_t = np.empty_like(world_t)
-        for j in _topological(parents):
+        for j in topological_order(parents):
             p, m = parents[j], mapped[j]
             above = world_t[..., p, :] if p >= 0 else None
             if m >= 0:
@@ -299,7 +305,7 @@ def forward_kinematics(
     """
     world = _world(rig.parents, rotations)
     pos = np.zeros((*rotations.shape[:-1], 3))
-    for j in _topological(rig.parents):
+    for j in topological_order(rig.parents):
         p = rig.parents[j]
         if j == rig.root:
             pos[..., j, :] = root
@@ -321,7 +327,7 @@ def _rest_or_identity(rest: np.ndarray | None, count: int) -> np.ndarray:
     return rest
 
 
-def _topological(parents: Sequence[int]) -> list[int]:
+def topological_order(parents: Sequence[int]) -> list[int]:
     """Joint indices with every parent before its children."""
     children: list[list[int]] = [[] for _ in parents]
     order = [j for j, p in enumerate(parents) if p < 0]
@@ -338,7 +344,7 @@ def _topological(parents: Sequence[int]) -> list[int]:
 def _world(parents: Sequence[int], local: np.ndarray) -> np.ndarray:
     """(..., J, 4) locals to world rotations, W_j = W_p * q_j."""
     world = np.empty_like(local, dtype=np.float64)
-    for j in _topological(parents):
+    for j in topological_order(parents):
         p = parents[j]
         world[..., j, :] = (
             local[..., j, :] if p < 0 else quat_mul(world[..., p, :], local[..., j, :])
@@ -357,3 +363,210 @@ def _chain_length(rig: Rig, joint: int) -> float:
     if total == 0.0:
         raise ValueError(f"{rig.names[joint]!r} is at the root: no leg to measure")
     return total
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 4) the smallest rotation taking direction a to direction b ((..., 3), any length).
+
+    Opposite directions turn by half a turn about an axis perpendicular to a.
+    """
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    w = 1.0 + np.sum(a * b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    flat = w[..., 0] < 1e-9  # a = -b: any axis perpendicular to a
+    if np.any(flat):
+        side = np.where(np.abs(a[..., :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        axis = np.where(flat[..., None], np.cross(a, side), axis)
+        w = np.where(flat[..., None], 0.0, w)
+    return quat_normalize(np.concatenate([w, axis], axis=-1))
+
+
+def best_rotation(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(4,) the rotation that best takes the (M, 3) directions src onto dst (Kabsch).
+
+    One direction: the smallest rotation between them. Two or more that are not all parallel
+    fix the rotation completely; each counts the same, whatever its length.
+    """
+    src = src / np.linalg.norm(src, axis=-1, keepdims=True)
+    dst = dst / np.linalg.norm(dst, axis=-1, keepdims=True)
+    if len(src) == 1:
+        return between(src[0], dst[0])
+    u, _, vt = np.linalg.svd(src.T @ dst)  # H = sum src dst^T = U S V^T; R = V diag U^T
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    return matrix_to_quat(vt.T @ np.diag([1.0, 1.0, d]) @ u.T)
+
+
+def matching_rest(
+    source: Rig, reference: np.ndarray, target: TargetRig, names: Mapping[str, str]
+) -> np.ndarray:
+    """(J, 4) source rest locals that pose the source as the target's rest pose stands.
+
+    The delta-world method needs both rest poses alike (a T-pose onto a T-pose, an A-pose onto
+    an A-pose). `reference` (J, 4) is a natural pose of the source, such as the data's mean
+    pose (GET /skeleton "pose"): it gives each bone its twist about its own length, which bone
+    directions alone cannot. It is turned as a whole to face the way the target's rest faces
+    (the best rotation over every mapped bone), then each mapped joint turns by the best
+    rotation taking its mapped bones (to its mapped children) onto the target's rest bones.
+    Joints with no mapped child turn as their nearest turned ancestor.
+    """
+    reference = _rest_or_identity(reference, len(source.names))
+    world_ref, _ = forward_kinematics(source, np.zeros(3), reference)
+    _, pos_t = forward_kinematics(target, np.zeros(3), target.rest_rotations())
+    t_index = {s: target.names.index(t) for s, t in names.items() if t in target.names}
+    bones: dict[int, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+    for c, p in enumerate(source.parents):
+        name_c, name_p = source.names[c], source.names[p] if p >= 0 else None
+        if p < 0 or name_c not in t_index or name_p not in t_index:
+            continue
+        vs = quat_rotate(world_ref[p], np.asarray(source.offsets[c], dtype=np.float64))
+        vt = pos_t[t_index[name_c]] - pos_t[t_index[name_p]]
+        if np.linalg.norm(vs) < 1e-9 or np.linalg.norm(vt) < 1e-9:
+            continue
+        bones.setdefault(p, ([], []))[0].append(vs)
+        bones[p][1].append(vt)
+    if not bones:
+        raise ValueError("the name map pairs no bone of the two rigs: nothing to align")
+    facing = best_rotation(
+        np.array([v for vs, _ in bones.values() for v in vs]),
+        np.array([v for _, vts in bones.values() for v in vts]),
+    )
+    turn = np.empty((len(source.parents), 4))
+    for j in topological_order(source.parents):
+        p = source.parents[j]
+        if j in bones:
+            vs = quat_rotate(facing, np.array(bones[j][0]))
+            turn[j] = quat_mul(best_rotation(vs, np.array(bones[j][1])), facing)
+        else:
+            turn[j] = facing if p < 0 else turn[p]
+    world = quat_mul(turn, world_ref)
+    local = np.empty_like(world)
+    for j, p in enumerate(source.parents):
+        local[j] = world[j] if p < 0 else quat_mul(quat_inv(world[p]), world[j])
+    return local
+
+
+# How the bundled model's bones lie in a T-pose, facing +z with the left side at +x: the bone
+# from a joint's parent to the joint. Bones not named keep the reference pose's direction.
+_UP = ("Spine", "Chest", "Neck", "Head")
+_LATERAL = ("UpperArm", "LowerArm", "Hand")
+_DOWN = ("LowerLeg", "Foot")
+
+
+def _t_pose_direction(name: str) -> np.ndarray | None:
+    bone, _, side = name.rpartition("_")
+    if name in _UP:
+        return np.array([0.0, 1.0, 0.0])
+    if bone in _LATERAL and side in ("L", "R"):
+        return np.array([1.0 if side == "L" else -1.0, 0.0, 0.0])
+    if bone in _DOWN and side in ("L", "R"):
+        return np.array([0.0, -1.0, 0.0])
+    return None
+
+
+def builtin_target(
+    name: str, skeleton: Rig, reference: np.ndarray | None = None
+) -> tuple[TargetRig, dict[str, str]]:
+    """A built-in rig ("mixamo", "vrm", "ue5") and its name map from the bundled skeleton.
+
+    The rig is the map's joints in a T-pose with identity binds (every joint's frame the
+    world's, as VRM's normalized bones are), facing +z, the skeleton's bone lengths and units:
+    spine, neck and head straight up, arms straight out to the sides, legs straight down, the
+    rest (hips to thighs, chest to shoulders, feet to toes) as in `reference` turned to face
+    +z, each branching joint's bones turned as one; the hips stand at the feet's height above
+    the ground. A rig with other binds is loaded from its file (tedi_client.rigs.load_rig).
+    """
+    if name not in BUILTIN_MAPS:
+        raise ValueError(f"unknown rig {name!r}: the built-in rigs are {sorted(BUILTIN_MAPS)}")
+    names = {s: t for s, t in BUILTIN_MAPS[name].items() if s in skeleton.names}
+    missing = sorted(set(BUILTIN_MAPS[name]) - set(names))
+    if missing:
+        raise ValueError(
+            f"the {name} rig is built on the bundled model's skeleton; this one lacks {missing}"
+        )
+    reference = _rest_or_identity(reference, len(skeleton.names))
+    world, pos = forward_kinematics(skeleton, np.zeros(3), reference)
+    left, right = (skeleton.names.index(f"UpperLeg_{s}") for s in "LR")
+    across = pos[left] - pos[right]
+    face = between(np.array([across[0], 0.0, across[2]]), np.array([1.0, 0.0, 0.0]))
+    offsets = np.asarray(skeleton.offsets, dtype=np.float64)
+    # A branching joint's bones (the hips' to spine and thighs, the chest's to neck and
+    # shoulders) turn together, so that the one with a T-pose direction takes it: the group
+    # keeps the reference's shape, which matching_rest then matches exactly.
+    group = np.tile(face, (len(skeleton.names), 1))
+    for j, p in enumerate(skeleton.parents):
+        direction = _t_pose_direction(skeleton.names[j])
+        if p >= 0 and direction is not None and skeleton.parents.count(p) > 1:
+            bone = quat_rotate(face, quat_rotate(world[p], offsets[j]))
+            group[p] = quat_mul(between(bone, direction), face)
+    placed = np.zeros((len(skeleton.names), 3))
+    for j in topological_order(skeleton.parents):
+        p = skeleton.parents[j]
+        if p < 0 or j == skeleton.root:
+            continue
+        direction = _t_pose_direction(skeleton.names[j])
+        bone = (
+            quat_rotate(group[p], quat_rotate(world[p], offsets[j]))
+            if direction is None or skeleton.parents.count(p) > 1
+            else np.linalg.norm(offsets[j]) * direction
+        )
+        placed[j] = placed[p] + bone
+    order = [j for j in topological_order(skeleton.parents) if skeleton.names[j] in names]
+    t_names, t_parents, t_offsets = [], [], []
+    for j in order:
+        p = skeleton.parents[j]
+        while p >= 0 and skeleton.names[p] not in names:
+            p = skeleton.parents[p]
+        t_names.append(names[skeleton.names[j]])
+        t_parents.append(-1 if p < 0 else t_names.index(names[skeleton.names[p]]))
+        t_offsets.append(placed[j] - placed[p] if p >= 0 else [0.0, -placed[:, 1].min(), 0.0])
+    root = t_names.index(names[skeleton.names[skeleton.root]])
+    units = getattr(skeleton, "units", None)
+    rig = TargetRig(tuple(t_names), tuple(t_parents), np.array(t_offsets, float), root, None, units)
+    return rig, names
+
+
+def retarget_for(
+    skeleton: Rig,
+    rig: str | TargetRig,
+    names: Mapping[str, str] | None = None,
+    reference: np.ndarray | None = None,
+) -> Retarget:
+    """A Retarget from the model's skeleton onto a built-in rig's name or a loaded rig.
+
+    names: the source-to-target joint map (a built-in rig's own by default; for a loaded rig,
+    the built-in map whose target names it has most of, else the joints both rigs name alike).
+    reference: the source's natural pose (GET /skeleton "pose"; the skeleton's own `pose` where
+    it has one), from which the source's rest is made to match the target's (matching_rest).
+    """
+    if reference is None:
+        reference = getattr(skeleton, "pose", None)
+    if isinstance(rig, str):
+        target, builtin = builtin_target(rig, skeleton, reference)
+        names = builtin if names is None else names
+    else:
+        target = rig
+        names = guess_name_map(skeleton, target) if names is None else names
+        top = names.get(skeleton.names[skeleton.root])
+        if top in target.names:  # the target's root is where the source's root goes
+            target = replace(target, root=target.names.index(top))
+    rest = matching_rest(skeleton, _rest_or_identity(reference, len(skeleton.names)), target, names)
+    return Retarget(skeleton, target, names, source_rest=rest)
+
+
+def guess_name_map(source: Rig, target: TargetRig) -> dict[str, str]:
+    """The built-in map that names most of the target's joints (ties: the first), restricted to
+    joints both rigs have; where none names two, the joints both rigs name alike."""
+    best: dict[str, str] = {}
+    for mapping in BUILTIN_MAPS.values():
+        found = {s: t for s, t in mapping.items() if s in source.names and t in target.names}
+        if len(found) > len(best):
+            best = found
+    if len(best) >= 2:
+        return best
+    same = {n: n for n in source.names if n in target.names}
+    if not same:
+        raise ValueError(
+            "no built-in map fits the rig and no joint has the same name in both: pass a name map"
+        )
+    return same

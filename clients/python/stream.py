@@ -5,16 +5,24 @@ frame message, in seq order. It remembers the next seq it needs; when the connec
 reconnects with `resume=<last seq seen>` and the server goes on from the next frame
 (docs/protocol.md, "Reconnect and resume"). What happens on each way a connection ends:
 
-| how it ended                                                   | what the stream does      |
-|----------------------------------------------------------------|---------------------------|
-| no close frame (network failure), 1006, 1011, 1012, 1013, 1014 | reconnect and resume      |
-| 4008: this watcher fell too far behind another one             | reconnect and resume      |
-| a connection attempt refused, timed out or answered with HTTP  | try again                 |
-| 1000, 1001: the session was deleted or expired                 | the iteration stops       |
-| any other code (4401, 4403, 4404, 4410, 4422, 4429, 1009, ...) | raise StreamClosed        |
+| how it ended                                                          | what the stream does |
+|-----------------------------------------------------------------------|----------------------|
+| no close frame (network failure), 1006                                | reconnect and resume |
+| 1012: the server restarts, or the session moved to another replica    | reconnect and resume |
+| 1013, 1014: a proxy's "try again later" and "bad gateway"             | reconnect and resume |
+| 4008: this watcher fell too far behind another one                    | reconnect and resume |
+| a connection attempt refused, timed out or answered with HTTP         | try again            |
+| 1000, 1001: the session was deleted or expired                        | the iteration stops  |
+| any other code: final (1011: the engine failed and the session is     | raise StreamClosed   |
+| gone; 4401, 4403, 4404, 4410, 4422, 4429, 1009, ...)                  | at once              |
 
-Failures in a row (no frame received in between) are bounded: past `max_retries` the stream
-raises StreamLost. The wait before retry n is `retry_delay_s * 2 ** (n - 1)`, at most 5 s.
+These are the close codes docs/protocol.md calls transient; StreamClosed carries the final
+one's `code` and `reason`. Failures in a row (no frame received in between) are bounded: past
+`max_retries` the stream raises StreamLost, which carries the last close's `code` and
+`reason` too (None where the last attempt could not connect). The wait before retry n (from
+0) is drawn with full jitter, `uniform(0, min(max_delay_s, retry_delay_s * 2 ** n))`, so that
+the clients of a restarted server do not all come back at the same instant; the generator is
+`StreamOptions.rng` (a seeded `random.Random` makes the waits repeatable).
 
 Live steering rides on the same connection: `steer` sends a "control" text message (newest
 wins, at most 30 a second; one given while disconnected goes out right after the next hello).
@@ -27,9 +35,10 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import random
 import time
 from collections.abc import AsyncGenerator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Literal
 from urllib.parse import urlencode
@@ -45,11 +54,10 @@ log = logging.getLogger(__name__)
 
 Pace = Literal["realtime", "fast"]
 
-RETRY_CODES = frozenset({1006, 1011, 1012, 1013, 1014, 4008})
+RETRY_CODES = frozenset({1006, 1012, 1013, 1014, 4008})  # transient (docs/protocol.md)
 END_CODES = frozenset({1000, 1001})
-MAX_DELAY_S = 5.0
 MAX_MESSAGE_BYTES = 4 * 1024 * 1024  # a frame is under 1 kB on the bundled model
-CONTROL_INTERVAL_S = 1 / 30  # between two control messages: 30 a second, as the server takes
+CONTROL_INTERVAL_S = 1 / 30  # between two control messages (the server takes up to 60 a second)
 
 
 @dataclass(frozen=True)
@@ -58,16 +66,26 @@ class StreamOptions:
     positions: bool = False  # also receive global joint positions
     format: WireFormat = "msgpack"
     max_retries: int = 5  # reconnection attempts in a row before giving up
-    retry_delay_s: float = 0.25  # wait before the first retry, doubled for each next one
+    retry_delay_s: float = 0.25  # the first retry's longest wait, doubled for each next one
     open_timeout_s: float = 10.0  # per connection attempt
+    max_delay_s: float = 5.0  # the longest wait before a retry
+    rng: random.Random | None = field(default=None, compare=False)  # None: a fresh one
+    rig: str | None = None  # frames on a rig: "vrm", "mixamo", "ue5", "session" (uploaded)
 
     def __post_init__(self) -> None:
         if self.pace not in ("realtime", "fast"):
             raise ValueError(f"pace must be 'realtime' or 'fast', got {self.pace!r}")
         if self.format not in ("msgpack", "json"):
             raise ValueError(f"format must be 'msgpack' or 'json', got {self.format!r}")
-        if self.max_retries < 0 or self.retry_delay_s < 0:
-            raise ValueError("max_retries and retry_delay_s must not be negative")
+        if self.max_retries < 0 or self.retry_delay_s < 0 or self.max_delay_s < 0:
+            raise ValueError("max_retries, retry_delay_s and max_delay_s must not be negative")
+
+
+def retry_delay(attempt: int, options: StreamOptions, rng: random.Random) -> float:
+    """Seconds to wait before retry `attempt` (0 for the first): full jitter, a uniform draw
+    up to the exponential bound, so that many clients spread their reconnections out."""
+    bound = min(options.max_delay_s, options.retry_delay_s * 2.0 ** min(attempt, 64))
+    return rng.uniform(0.0, bound)
 
 
 class FrameStream:
@@ -103,6 +121,7 @@ class FrameStream:
         self._control_sent = -CONTROL_INTERVAL_S  # time.monotonic() of the last one sent
         self._flusher: asyncio.Task[None] | None = None  # sends a held-back control message
         self._left = count
+        self._rng = options.rng or random.Random()
         self._frames = self._run()
         self._step: asyncio.Future[Frame] | None = None
 
@@ -223,13 +242,18 @@ class FrameStream:
                 if code not in RETRY_CODES:
                     raise StreamClosed(code, reason) from None
                 cause = f"closed with {code} {reason}".rstrip()
+                closed: tuple[int, str] | None = (code, reason)
             except (OSError, TimeoutError, InvalidHandshake) as err:
                 cause = f"{type(err).__name__}: {err}".rstrip(": ")
+                closed = None
             failures += 1
             if failures > self.options.max_retries:
-                raise StreamLost(self.options.max_retries, self._expect, cause)
+                last_code, last_reason = closed if closed is not None else (None, None)
+                raise StreamLost(
+                    self.options.max_retries, self._expect, cause, last_code, last_reason
+                )
             self.reconnects += 1
-            await asyncio.sleep(min(self.options.retry_delay_s * 2 ** (failures - 1), MAX_DELAY_S))
+            await asyncio.sleep(retry_delay(failures - 1, self.options, self._rng))
 
     def _connect(self) -> connect:
         query = {
@@ -239,6 +263,8 @@ class FrameStream:
         }
         if self._expect is not None:
             query["resume"] = str(self._expect - 1)
+        if self.options.rig is not None:
+            query["rig"] = self.options.rig
         return connect(
             f"{self.url}?{urlencode(query)}",
             additional_headers={"Authorization": f"Bearer {self._token}"},

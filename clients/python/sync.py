@@ -14,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import os
 import threading
-from collections.abc import Coroutine, Iterator, Sequence
+from collections.abc import Coroutine, Iterator, Mapping, Sequence
 from types import TracebackType
 from typing import Any, TypeVar
 
@@ -34,6 +34,7 @@ from tedi_client.records import (
     Skeleton,
     TrajectorySpan,
 )
+from tedi_client.retarget import TargetRig
 from tedi_client.stream import FrameStream, Pace
 
 T = TypeVar("T")
@@ -227,6 +228,7 @@ class Session:
         count: int | None = None,
         max_retries: int = 5,
         retry_delay_s: float = 0.25,
+        rig: str | None = None,
     ) -> FrameIterator:
         stream = self.aio.frames(
             pace=pace,
@@ -236,13 +238,25 @@ class Session:
             count=count,
             max_retries=max_retries,
             retry_delay_s=retry_delay_s,
+            rig=rig,
         )
         return FrameIterator(self._loop, stream)
 
     def record(
-        self, path: str | os.PathLike[str], count: int, *, pace: Pace = "fast"
+        self,
+        path: str | os.PathLike[str],
+        count: int,
+        *,
+        pace: Pace = "fast",
+        rig: str | TargetRig | None = None,
+        names: Mapping[str, str] | None = None,
     ) -> Sequence[Frame]:
-        return self._loop.run(self.aio.record(path, count, pace=pace))
+        return self._loop.run(self.aio.record(path, count, pace=pace, rig=rig, names=names))
+
+    def upload_rig(
+        self, rig: TargetRig, names: str | Mapping[str, str] | None = None
+    ) -> dict[str, Any]:
+        return self._loop.run(self.aio.upload_rig(rig, names))
 
 
 class FrameIterator:

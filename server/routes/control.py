@@ -13,16 +13,21 @@ Each change runs under the engine's lock (`ServerState.run_on`), between two tic
 
 from __future__ import annotations
 
+import asyncio
+import time
+
 import torch
 from fastapi import APIRouter
+from fastapi.responses import JSONResponse
 
 from tedi_core.sampling.inpainting import ScheduleError
-from tedi_server import errors, labels, steering
+from tedi_server import errors, labels, ratelimit, steering
 from tedi_server.errors import ApiError
 from tedi_server.routes.deps import SESSION_ERRORS, SessionDep, StateDep
 from tedi_server.schemas import (
     ControlInput,
     ControlSet,
+    ControlSuperseded,
     GuideInput,
     GuideOut,
     LabelsInput,
@@ -66,7 +71,7 @@ async def set_primer(state: StateDep, session: SessionDep, body: MotionInput) ->
     "/guides",
     status_code=201,
     response_model=GuideOut,
-    responses=errors.responses(*SESSION_ERRORS, 409, 429),
+    responses=errors.responses(*SESSION_ERRORS, 409),
 )
 async def add_guide(state: StateDep, session: SessionDep, body: GuideInput) -> GuideOut:
     """Schedule a clip to play from session frame `frame` (Algorithm 1 inpainting)."""
@@ -148,7 +153,7 @@ async def set_trajectory(
 @router.put(
     "/labels",
     response_model=LabelsSet,
-    responses=errors.responses(*SESSION_ERRORS, 409, 429),
+    responses=errors.responses(*SESSION_ERRORS, 409),
 )
 async def set_labels(state: StateDep, session: SessionDep, body: LabelsInput) -> LabelsSet:
     """Change the action, style or guidance (labels.py): fully in force from `frame`."""
@@ -165,17 +170,49 @@ async def set_labels(state: StateDep, session: SessionDep, body: LabelsInput) ->
 @router.put(
     "/control",
     response_model=ControlSet,
-    responses=errors.responses(*SESSION_ERRORS),
+    responses={
+        202: {
+            "model": ControlSuperseded,
+            "description": "superseded: it waited for its slot (TEDI_CONTROL_RATE a second "
+            "at most) and a newer command replaced it; never applied (the newest wins)",
+        },
+        **errors.responses(*SESSION_ERRORS),
+    },
 )
-async def set_control(state: StateDep, session: SessionDep, body: ControlInput) -> ControlSet:
+async def set_control(
+    state: StateDep, session: SessionDep, body: ControlInput
+) -> ControlSet | JSONResponse:
     """Steer: the root's ground velocity [x, z] (units/s) and facing, answered from the frame
     the reply names; {"velocity": null} hands the motion back to the model (steering.py). The
-    WebSocket's "control" message does the same without a round trip."""
+    WebSocket's "control" message does the same without a round trip. Within 1/TEDI_CONTROL_RATE
+    s of the previous command it waits for its slot (ratelimit.py); a newer command arriving
+    meanwhile replaces it, and it is answered 202 `superseded`, never applied."""
     state.metrics.control_messages.inc()
     sampler = state.engine.samplers[session.s]
-    out = await state.run_on(session, lambda: steering.apply(session, sampler, body))
-    state.metrics.controls_applied.inc()
-    return out
+    rate = state.settings.control_rate
+    try:  # refused before it waits for its slot, as on the WebSocket
+        sampler.steering.check(body.velocity, body.facing)
+    except ValueError as err:
+        raise ApiError(422, str(err)) from err
+    due, dropped = session.commands.submit(body, time.monotonic(), rate)
+    if dropped:  # an older pending command, never applied
+        state.metrics.controls_dropped.inc()
+
+    def turn() -> ControlSet | ratelimit.Claim:
+        claim = session.commands.claim(body, time.monotonic(), rate)
+        return steering.apply(session, sampler, body) if claim == "apply" else claim
+
+    while True:
+        if due > 0:
+            await asyncio.sleep(due + ratelimit.WAKE_SLACK_S)
+        out = await state.run_on(session, turn)
+        if isinstance(out, ControlSet):
+            state.metrics.controls_applied.inc()
+            return out
+        if out == "superseded":
+            superseded = ControlSuperseded(velocity=_pair(body.velocity), facing=_pair(body.facing))
+            return JSONResponse(superseded.model_dump(), status_code=202)
+        due = session.commands.due_in(time.monotonic(), rate)
 
 
 def guide_out(record: GuideRecord, session: Session) -> GuideOut:
@@ -186,6 +223,10 @@ def guide_out(record: GuideRecord, session: Session) -> GuideOut:
         last=record.stop - 1,
         state=record.state(session.next_seq),
     )
+
+
+def _pair(value: tuple[float, float] | None) -> list[float] | None:
+    return None if value is None else list(value)
 
 
 def _too_late(err: ScheduleError, session: Session) -> ApiError:

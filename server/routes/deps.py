@@ -1,6 +1,8 @@
 """What the routes depend on: the server's state, a session by its token, and the keys.
 
-Tokens and keys are compared with `hmac.compare_digest`, in constant time. Every dependency
+Tokens and keys are compared with `hmac.compare_digest`, in constant time (the keys are
+`SecretStr` settings, read with `get_secret_value()` only here). Each authenticated call is
+charged to its session's REST token bucket (ratelimit.py). Every dependency
 is `async` although none awaits: FastAPI runs a plain `def` dependency in a worker thread, and
 that hop waits for the GIL the engine and decoder threads hold, so in a burst of creations
 every request queues behind it (the measured cost: docs/reliability.md, "Capacity").
@@ -16,6 +18,7 @@ own message (docs/protocol.md, "Authentication").
 from __future__ import annotations
 
 import hmac
+import time
 from typing import Annotated
 
 from fastapi import Depends, Security
@@ -23,6 +26,7 @@ from fastapi.security import APIKeyHeader, APIKeyQuery, HTTPAuthorizationCredent
 from starlette.requests import HTTPConnection
 
 from tedi_server.errors import ApiError
+from tedi_server.ratelimit import TokenBucket, charge
 from tedi_server.session import Session
 from tedi_server.state import ServerState
 
@@ -98,12 +102,28 @@ async def session_of(
     if not state.token_ok(session, given):
         raise ApiError(403, "wrong token for this session")
     session.touch()
+    rest_rate(state, session)
     return session
 
 
+def rest_rate(state: ServerState, session: Session) -> None:
+    """Charge one REST call to the session's token bucket (ratelimit.py); 429 beyond it."""
+    settings = state.settings
+    if not settings.rest_rate:
+        return
+    if session.rest_calls is None:
+        session.rest_calls = TokenBucket(settings.rest_rate, settings.rest_burst)
+    try:
+        charge(session.rest_calls, time.monotonic())
+    except ApiError:
+        state.metrics.rate_limited.inc()
+        raise
+
+
 SessionDep = Annotated[Session, Depends(session_of)]
-# What every /sessions/{id} route may answer: no or bad token, unknown id, bad input, moving.
-SESSION_ERRORS = (401, 403, 404, 422, 503)
+# What every /sessions/{id} route may answer: no or bad token, unknown id, bad input, too many
+# calls with the token (TEDI_REST_RATE), moving.
+SESSION_ERRORS = (401, 403, 404, 422, 429, 503)
 
 
 async def check_api_key(
@@ -115,7 +135,7 @@ async def check_api_key(
         return
     if x_api_key is None:
         raise ApiError(401, "creating a session needs the X-API-Key header")
-    if not hmac.compare_digest(x_api_key.encode(), expected.encode()):
+    if not hmac.compare_digest(x_api_key.encode(), expected.get_secret_value().encode()):
         raise ApiError(403, "wrong API key")
 
 
@@ -128,5 +148,5 @@ async def check_admin_key(
         raise ApiError(404, "admin routes are off on this server (TEDI_ADMIN_KEY is unset)")
     if x_admin_key is None:
         raise ApiError(401, "admin routes need the X-Admin-Key header")
-    if not hmac.compare_digest(x_admin_key.encode(), expected.encode()):
+    if not hmac.compare_digest(x_admin_key.encode(), expected.get_secret_value().encode()):
         raise ApiError(403, "wrong admin key")

@@ -38,6 +38,8 @@ async def skeleton(state: StateDep) -> SkeletonOut:
         contacts=list(CONTACT_NAMES),
         units=state.units,
         model_hash=state.model_hash,
+        pose=[tuple(q) for q in state.rigs.pose.tolist()],
+        rigs=list(state.rigs.builtin),
     )
 
 

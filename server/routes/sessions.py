@@ -102,6 +102,7 @@ async def stream(
     resume: str | None = None,
     units: str | None = None,
     quaternion: str = "wxyz",
+    rig: str | None = None,
 ) -> None:
     if await _refused(ws, state, session_id):
         return
@@ -109,7 +110,7 @@ async def stream(
     if token is None and header is not None and header.lower().startswith("bearer "):
         token = header[7:]
     await serve_stream(
-        ws, state, session_id, token, format, positions, pace, resume, units, quaternion
+        ws, state, session_id, token, format, positions, pace, resume, units, quaternion, rig
     )
 
 

@@ -204,6 +204,19 @@ def _add_soak(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--frames-per-step", type=int, default=1, help="every session's frames per step (1)"
     )
+    p.add_argument(
+        "--churn-seconds",
+        type=float,
+        metavar="S",
+        help="sessions come and go: each lives S seconds on average (drawn from S/2 to 3S/2), "
+        "then is deleted and the next one made (default: all live the whole run)",
+    )
+    p.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        help="a new or empty folder for the server's TEDI_STATE_DIR (crash recovery): its "
+        "session files are counted, and none may be left at the end",
+    )
     p.add_argument("--out", help="write the report with every sample to this JSON file")
     p.add_argument("--plot", help="draw RSS, step latency and fps over time to this PNG")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -336,6 +349,8 @@ def _run_soak(args: argparse.Namespace) -> int:
         args.frames_per_step,
         args.sample_seconds,
         log=lambda m: print(m, file=sys.stderr, flush=True),
+        churn_s=args.churn_seconds,
+        state_dir=args.state_dir,
     )
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2) + "\n")

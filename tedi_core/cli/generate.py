@@ -5,9 +5,10 @@ Guides (`--guide FILE.bvh@FRAME`) and a trajectory (`--trajectory FILE.json`) st
 `--switch N:ACTION[:STYLE]` choose its labels (tedi_core/sampling/sampler.py, "Labels") and
 `--guidance` the classifier-free guidance scale. Planted feet are held by the foot lock
 (tedi_core/sampling/footlock.py) unless `--no-foot-lock`.
-A `.glb` output is binary glTF in metres (tedi_client/gltf.py). A `.npz` output holds
-`features` (N, C) raw, as generated, `root_positions` (N, 3), `rotations_quat` (N, J, 4) local
-rotations as w, x, y, z (after the foot lock), `fps` and `joint_names` (J,).
+A `.glb` output is binary glTF in metres (tedi_client/gltf.py); `--rig` writes the BVH or glTF
+on another rig (tedi_client/retarget.py: a built-in one, or a character's file). A `.npz` output
+holds `features` (N, C) raw, as generated, `root_positions` (N, 3), `rotations_quat` (N, J, 4)
+local rotations as w, x, y, z (after the foot lock), `fps` and `joint_names` (J,).
 """
 
 from __future__ import annotations
@@ -113,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="write the legs as generated: no contact-driven foot lock (on by default, it keeps "
         "planted feet in place; guide frames are never changed)",
     )
+    parser.add_argument(
+        "--rig",
+        metavar="NAME|FILE",
+        help="write the BVH or .glb on another rig: mixamo, vrm or ue5 (T-pose, identity "
+        "binds), or a character's .glb, .gltf, .bvh or rig .json (not for .npz)",
+    )
     parser.add_argument("--filmstrip", metavar="PNG", help="also draw the motion as a filmstrip")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser
@@ -150,7 +157,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         lock = None if args.no_foot_lock else FootLockConfig()
         motion = decode_generated(model, features, primer, lock, guides)
-        if args.out.endswith(".npz"):
+        if args.rig is not None:
+            if args.out.endswith(".npz"):
+                raise ValueError("--rig writes a BVH or .glb file, not .npz")
+            write_on_rig(args.out, motion, model, args.rig)
+        elif args.out.endswith(".npz"):
             write_npz(args.out, features, motion)
         elif args.out.lower().endswith(".glb"):
             write_glb(args.out, motion, str(model.metadata.get("units", "cm")))
@@ -249,6 +260,38 @@ def write_npz(path: str, features: Tensor, motion: Motion) -> None:
         fps=np.float64(motion.fps),
         joint_names=np.array(motion.skeleton.names),
     )
+
+
+def write_on_rig(path: str, motion: Motion, model: TediModel, rig: str) -> None:
+    """The motion retargeted onto `rig` (a built-in rig's name or a rig file), written by the
+    client's recording writer (tedi_client/recording.py: .glb, else BVH)."""
+    from tedi_client.frames import Frame  # the client distribution: only this path needs it
+    from tedi_client.recording import write_recording
+    from tedi_client.records import Skeleton as ClientSkeleton
+    from tedi_client.retarget import BUILTIN_MAPS, retarget_for
+    from tedi_client.rigs import load_rig
+    from tedi_core.data.features import mean_pose
+
+    skel = motion.skeleton
+    source = ClientSkeleton(
+        names=tuple(skel.names),
+        parents=tuple(skel.parents),
+        offsets=np.asarray(skel.offsets, dtype=np.float64),
+        root=skel.root,
+        fps=motion.fps,
+        frames_per_step=tuple(model.config.frames_per_step),
+        contacts=(),
+        units=str(model.metadata.get("units", "cm")),
+        pose=matrix_to_quat(mean_pose(model.normalizer.mean, skel)).double().numpy(),
+    )
+    target = rig if rig in BUILTIN_MAPS else load_rig(rig)
+    quats = matrix_to_quat(motion.rotations).float().numpy()  # (N, J, 4) w, x, y, z
+    root = motion.root_positions.float().numpy()  # (N, 3)
+    none = np.zeros(0, np.float32)
+    frames = [
+        Frame(i, i / motion.fps, root[i], quats[i], none, None, 0.0) for i in range(len(quats))
+    ]
+    write_recording(path, source, frames, retarget_for(source, target))
 
 
 def write_glb(path: str, motion: Motion, units: str) -> None:

@@ -115,6 +115,21 @@ def decode(
     return sixd_to_matrix(rot6), root
 
 
+def mean_pose(mean: Tensor, skeleton: Skeleton) -> Tensor:
+    """(J, 3, 3) a natural standing pose: each joint's mean local rotation over the data.
+
+    `mean` is the normaliser's (C,) mean. The top joints (no parent) turn to identity: the data
+    turns them every way (the heading), so their mean is no rotation. Retargeting takes each
+    bone's twist from this pose (tedi_client.retarget.matching_rest).
+    """
+    rotations, _ = decode(mean[None], skeleton)
+    pose = rotations[0].clone()
+    for j, p in enumerate(skeleton.parents):
+        if p < 0:
+            pose[j] = torch.eye(3, dtype=pose.dtype)
+    return pose
+
+
 def decode_motion(
     features: Tensor, skeleton: Skeleton, fps: float, origin: Tensor | None = None
 ) -> Motion:

@@ -1,5 +1,5 @@
 """The client as its own distribution: `pip install ./clients/python` into a fresh venv, with no
-torch and no server in it, streams and records from a running server."""
+torch and no server in it, streams and records (BVH and binary glTF) from a running server."""
 
 from __future__ import annotations
 
@@ -18,11 +18,12 @@ SCRIPT = """
 import importlib.util, json, sys
 from tedi_client import Client
 
-url, out = sys.argv[1:3]
+url, out, glb = sys.argv[1:4]
 with Client(url) as client:
     session = client.create_session(seed=3)
     frames = list(session.frames(pace="fast", count=300))
     session.record(out, count=300)
+    session.record(glb, count=300)
     session.delete()
 print(json.dumps({
     "frames": len(frames),
@@ -57,9 +58,9 @@ def client_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_client_distribution_streams_and_records_alone(
     client_venv: Path, live: LiveServer, tmp_path: Path
 ) -> None:
-    out = tmp_path / "walk.bvh"
+    out, glb = tmp_path / "walk.bvh", tmp_path / "walk.glb"
     run = subprocess.run(
-        [str(client_venv), "-c", SCRIPT, live.url, str(out)],
+        [str(client_venv), "-c", SCRIPT, live.url, str(out), str(glb)],
         cwd=tmp_path,  # not the repository: its folders would be importable from there
         capture_output=True,
         text=True,
@@ -72,6 +73,7 @@ def test_the_client_distribution_streams_and_records_alone(
     assert not report["torch"] and not report["server"] and not report["core"]
     text = out.read_text()
     assert text.startswith("HIERARCHY") and "Frames: 300" in text
+    assert glb.read_bytes()[:4] == b"glTF"
     cli = client_venv.parent / "tedi-client"
     assert subprocess.run([str(cli), "--help"], capture_output=True, check=False).returncode == 0
 

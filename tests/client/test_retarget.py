@@ -1,4 +1,5 @@
-"""Retargeting onto other rigs: the identity, bone directions, feet and the built-in maps."""
+"""Retargeting onto other rigs: the identity, bone directions, feet, the built-in maps and rigs,
+and the bundled skeleton onto a user's A-pose rig with its own binds."""
 
 from __future__ import annotations
 
@@ -13,12 +14,15 @@ from tedi_client.retarget import (
     BUILTIN_MAPS,
     Retarget,
     TargetRig,
+    builtin_target,
     forward_kinematics,
     matrix_to_quat,
     quat_inv,
     quat_mul,
+    quat_normalize,
     quat_rotate,
     read_name_map,
+    retarget_for,
 )
 
 # carrier > hips (the root) > spine > head; hips > upleg > lowleg > foot, both sides
@@ -77,16 +81,22 @@ def leg_target(extras: bool = False) -> TargetRig:
         return TargetRig(tuple(names), tuple(parents), offsets, root=0)
     names, parents, rows = list(names), list(parents), list(offsets)
     for side in ("l", "r"):
-        shin = names.index(f"T_lowleg_{side}")
-        names.append(f"T_twist_{side}")
-        parents.append(parents[shin])
-        rows[shin] = rows[shin] / 2
-        rows.append(rows[shin])
-        parents[shin] = len(names) - 1
+        halve(names, parents, rows, names.index(f"T_lowleg_{side}"), f"T_twist_{side}")
         names.append(f"T_toe_{side}")
         parents.append(names.index(f"T_foot_{side}"))
         rows.append(np.array([0.0, -3.0, 12.0]))
     return TargetRig(tuple(names), tuple(parents), np.array(rows), root=0)
+
+
+def halve(
+    names: list[str], parents: list[int], rows: list[np.ndarray], joint: int, twist: str
+) -> None:
+    """A twist joint `twist` halfway along the bone to `joint`, which then hangs from it."""
+    names.append(twist)
+    parents.append(parents[joint])
+    rows[joint] = rows[joint] / 2
+    rows.append(rows[joint])
+    parents[joint] = len(names) - 1
 
 
 def rebind(rig: TargetRig, world: np.ndarray, rest: np.ndarray | None = None) -> TargetRig:
@@ -222,3 +232,130 @@ def test_builtin_maps_name_only_joints_of_the_bundled_skeleton(rig: str) -> None
     assert set(mapping) <= set(names)
     assert len(set(mapping.values())) == len(mapping)
     assert {"Hips", "Foot_L", "Foot_R", "Head"} <= set(mapping)
+
+
+@pytest.fixture(scope="module")
+def bundled() -> Skeleton:
+    """The bundled model's skeleton (bones along their joints' x, as its BVH files have them)
+    with the data's mean pose, as GET /skeleton serves them."""
+    core = pytest.importorskip("tedi_core")
+    from tedi_core.data.features import mean_pose
+    from tedi_core.data.rotations import matrix_to_quat as to_quat
+
+    try:
+        model = core.load_model()
+    except (OSError, ValueError) as err:  # no bundled checkpoint in this checkout
+        pytest.skip(f"the bundled model cannot be loaded: {err}")
+    skel = model.skeleton
+    pose = to_quat(mean_pose(model.normalizer.mean, skel)).double().numpy()
+    offsets = np.asarray(skel.offsets, dtype=np.float64)
+    return Skeleton(
+        tuple(skel.names), tuple(skel.parents), offsets, skel.root, 30.0, (1,), (), pose=pose
+    )
+
+
+def bundled_motion(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """(60, 3) a root path, (60, J, 4) the mean pose turned by smooth motion at every joint."""
+    assert skeleton.pose is not None
+    root, turns = smooth_motion(skeleton.num_joints, n=60)
+    turns = quat_normalize(turns * np.array([1.0, 0.4, 0.4, 0.4]))
+    return root, quat_mul(skeleton.pose[None], turns)
+
+
+def assert_paths_follow(rt: Retarget, source: Skeleton, joints: tuple[str, ...]) -> None:
+    """Every mapped bone points the source bone's way, and the joints' paths (root included)
+    are the source's times the retarget's scale."""
+    root, rot = bundled_motion(source)
+    troot, trot = rt.apply(root, rot)
+    _, ps = forward_kinematics(source, root, rot)
+    _, pt = forward_kinematics(rt.target, troot, trot)
+    tix = {s: rt.target.names.index(t) for s, t in rt.names.items()}
+    for s, t in tix.items():
+        p = source.parents[source.names.index(s)]
+        if p >= 0 and source.names[p] in tix:
+            vs = ps[:, source.names.index(s)] - ps[:, p]
+            vt = pt[:, t] - pt[:, tix[source.names[p]]]
+            cos = np.sum(vs * vt, -1) / np.linalg.norm(vs, axis=-1) / np.linalg.norm(vt, axis=-1)
+            assert cos.min() > 1 - 1e-9, s
+    for name in joints:
+        np.testing.assert_allclose(
+            pt[:, tix[name]], rt.scale * ps[:, source.names.index(name)], atol=1e-6 * rt.scale * 100
+        )
+
+
+def test_the_builtin_rigs_stand_in_a_t_pose_facing_z(bundled: Skeleton) -> None:
+    rig, names = builtin_target("vrm", bundled, bundled.pose)
+    assert rig.rest is None  # identity binds, as VRM's normalized bones
+    _, pos = forward_kinematics(rig, rig.offsets[rig.root], rig.rest_rotations())
+    at = {n: pos[rig.names.index(n)] for n in rig.names}
+    for side, sign in (("left", 1), ("right", -1)):
+        arm = at[f"{side}Hand"] - at[f"{side}UpperArm"]
+        assert sign * arm[0] > 0.99 * np.linalg.norm(arm)  # straight out to its side
+        leg = at[f"{side}Foot"] - at[f"{side}UpperLeg"]
+        assert -leg[1] > 0.99 * np.linalg.norm(leg)  # straight down
+        assert at[f"{side}Toes"][2] > at[f"{side}Foot"][2]  # the feet point +z
+    neck = at["head"] - at["neck"]
+    assert neck[1] > 0.99 * np.linalg.norm(neck)
+    feet = [at[f"{side}{part}"][1] for side in ("left", "right") for part in ("Foot", "Toes")]
+    assert min(feet) == pytest.approx(0.0, abs=1e-9)  # the hips at standing height
+    assert set(names) == set(BUILTIN_MAPS["vrm"])
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_MAPS))
+def test_the_builtin_rigs_follow_the_bundled_skeleton_exactly(bundled: Skeleton, name: str) -> None:
+    rt = retarget_for(bundled, name)
+    assert rt.scale == pytest.approx(1.0)
+    assert_paths_follow(rt, bundled, ("Hips", "Foot_L", "Foot_R", "Hand_L", "Hand_R", "Head"))
+    # the source's rest (its pose matched to the T-pose) comes out as the rig's identity binds
+    _, rest = rt.apply(np.zeros((1, 3)), rt._source_rest[None])
+    np.testing.assert_allclose(np.abs(rest[0, :, 0]), 1.0, atol=1e-9)
+
+
+def users_rig(bundled: Skeleton, extras: bool) -> TargetRig:
+    """A Mixamo-named rig of the user's: metres, 1.2 times as tall, arms 40 degrees down (an
+    A-pose), every joint's frame turned (non-identity binds); extras: a twist joint halving
+    each forearm and an end joint below each head and toe."""
+    rig, _ = builtin_target("mixamo", bundled, bundled.pose)
+    offsets = rig.offsets * 0.012
+    down = axis_angle(np.array([0.0, 0.0, -np.radians(40)]))
+    for side in ("Left", "Right"):  # the forearm and hand hang 40 degrees lower
+        turn = down if side == "Left" else quat_inv(down)
+        for joint in ("ForeArm", "Hand"):
+            j = rig.names.index(f"mixamorig:{side}{joint}")
+            offsets[j] = quat_rotate(turn, offsets[j])
+    names, parents, rows = list(rig.names), list(rig.parents), list(offsets)
+    if extras:
+        for side in ("Left", "Right"):
+            hand = names.index(f"mixamorig:{side}Hand")
+            halve(names, parents, rows, hand, f"mixamorig:{side}ForeArmTwist")
+        for tip in ("Head", "LeftToeBase", "RightToeBase"):
+            names.append(f"mixamorig:{tip}_End")
+            parents.append(names.index(f"mixamorig:{tip}"))
+            rows.append(np.array([0.0, 0.05, 0.05]))
+    plain = TargetRig(tuple(names), tuple(parents), np.array(rows), rig.root)
+    frames = axis_angle(np.random.default_rng(4).normal(0, 1.0, (len(names), 3)))
+    return rebind(plain, frames)
+
+
+@pytest.mark.parametrize("extras", [False, True])
+def test_a_users_a_pose_rig_with_its_own_binds_follows_the_bundled_skeleton(
+    bundled: Skeleton, extras: bool
+) -> None:
+    rig = users_rig(bundled, extras)
+    assert not np.allclose(rig.rest_rotations()[:, 0], 1.0)
+    rt = retarget_for(bundled, rig)  # the Mixamo map, found by the rig's names
+    assert set(rt.names.values()) == set(BUILTIN_MAPS["mixamo"].values())
+    assert rt.scale == pytest.approx(0.012)
+    assert_paths_follow(rt, bundled, ("Hips", "Foot_L", "Foot_R", "Hand_L", "Hand_R", "Head"))
+    root, rot = bundled_motion(bundled)
+    troot, trot = rt.apply(root, rot)
+    _, ps = forward_kinematics(bundled, root, rot)
+    _, pt = forward_kinematics(rt.target, troot, trot)
+    feet = [rig.names.index(f"mixamorig:{s}Foot") for s in ("Left", "Right")]
+    lowest = ps[:, [bundled.names.index("Foot_L"), bundled.names.index("Foot_R")], 1].min()
+    assert pt[:, feet, 1].min() == pytest.approx(0.012 * lowest, abs=1e-6)
+    if extras:
+        extra = [rig.names.index(n) for n in rig.names if n.endswith(("_End", "Twist"))]
+        np.testing.assert_allclose(
+            trot[:, extra], np.broadcast_to(rig.rest[extra], trot[:, extra].shape)
+        )

@@ -21,6 +21,7 @@ from tedi_client import (
     AsyncSession,
     Client,
     ControlInfo,
+    ControlSet,
     ControlState,
     Frame,
     Invalid,
@@ -216,3 +217,14 @@ def test_drive_usage_errors_and_help(tmp_path: Path, capsys: pytest.CaptureFixtu
     for option in ["SCRIPT", "--tail", "--rest", "--out", "--session", "--token", "--json"]:
         assert option in text, option
     assert "examples/drive.json" in text
+
+
+def test_a_superseded_command_reads_as_one_never_applied() -> None:
+    """The server's 202 for a REST command a newer one replaced (docs/protocol.md, "How many
+    commands"); a command applied reads as before."""
+    dropped = ControlSet.from_json({"superseded": True, "velocity": [1.0, 0.0], "facing": None})
+    assert dropped.superseded and dropped.frame is None and dropped.velocity == (1.0, 0.0)
+    applied = ControlSet.from_json(
+        {"frame": 4, "velocity": [1.0, 0.0], "facing": None, "action": None, "ramp_frames": 6}
+    )
+    assert not applied.superseded and applied.frame == 4 and applied.ramp_frames == 6

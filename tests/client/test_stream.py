@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import _thread
 import asyncio
+import random
 import signal
 import threading
 from pathlib import Path
@@ -11,15 +12,19 @@ from typing import Any
 
 import numpy as np
 import pytest
+from websockets.sync.server import ServerConnection, serve
 
 from tedi_client import (
     AsyncClient,
     Client,
     Frame,
+    FrameStream,
     StreamClosed,
     StreamLost,
+    StreamOptions,
     write_bvh,
 )
+from tedi_client.stream import retry_delay
 from tedi_core.data.bvh import read_bvh
 from tedi_server.frames import decode_message
 from tests.helpers.proxy import DropProxy
@@ -230,3 +235,86 @@ def _ctrl_c_scenario(live: LiveServer) -> None:
         assert next(abandoned).seq == frames[-1].seq + 1
         # left open on purpose: closing the client closes it
     assert live.http.get("/healthz").json()["sessions"] == 1
+
+
+class Closer:
+    """A WebSocket server on loopback that closes every connection at once with `code`."""
+
+    def __init__(self, code: int, reason: str) -> None:
+        self.connections = 0
+
+        def handler(ws: ServerConnection) -> None:
+            self.connections += 1
+            ws.close(code, reason)
+
+        self.server = serve(handler, "127.0.0.1", 0)
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+        self.url = f"ws://127.0.0.1:{self.server.socket.getsockname()[1]}/sessions/x/stream"
+
+    def __enter__(self) -> Closer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.shutdown()
+        self.thread.join(timeout=5)
+
+
+class Draws(random.Random):
+    """A generator that records the bounds of every uniform draw and returns their middle."""
+
+    def __init__(self) -> None:
+        super().__init__(0)
+        self.bounds: list[tuple[float, float]] = []
+
+    def uniform(self, a: float, b: float) -> float:
+        self.bounds.append((a, b))
+        return (a + b) / 2
+
+
+def read_all(url: str, options: StreamOptions) -> FrameStream:
+    """Iterate a FrameStream of `url` to its end (or its exception); the stream, closed."""
+
+    async def scenario() -> FrameStream:
+        stream = FrameStream(url, "t", options)
+        try:
+            async for _ in stream:
+                pass
+        finally:
+            await stream.aclose()
+        return stream
+
+    return asyncio.run(scenario())
+
+
+@pytest.mark.parametrize("code", [1011, 4403, 4410, 1009])
+def test_a_final_close_code_raises_at_once_with_its_code_and_reason(code: int) -> None:
+    with Closer(code, "engine failure: boom") as server, pytest.raises(StreamClosed) as closed:
+        read_all(server.url, StreamOptions(retry_delay_s=0.001))
+    assert (closed.value.code, closed.value.reason) == (code, "engine failure: boom")
+    assert server.connections == 1  # never retried
+
+
+@pytest.mark.parametrize("code", [1012, 1013, 1014, 4008])
+def test_transient_codes_are_retried_with_full_jitter_then_lost_with_the_last_reason(
+    code: int,
+) -> None:
+    draws = Draws()
+    options = StreamOptions(max_retries=4, retry_delay_s=0.002, max_delay_s=0.01, rng=draws)
+    with Closer(code, "try again") as server, pytest.raises(StreamLost) as lost:
+        read_all(server.url, options)
+    assert server.connections == 5 and lost.value.attempts == 4
+    assert (lost.value.code, lost.value.reason) == (code, "try again")
+    assert f"closed with {code} try again" in lost.value.cause
+    # retry n waits uniform(0, min(cap, base * 2 ** n)): 2, 4, 8 ms, then the 10 ms cap
+    assert draws.bounds == [(0.0, 0.002), (0.0, 0.004), (0.0, 0.008), (0.0, 0.01)]
+
+
+def test_the_waits_are_random_below_the_bound_and_repeatable_with_a_seed() -> None:
+    options = StreamOptions(retry_delay_s=0.25, max_delay_s=5.0)
+    waits = [retry_delay(n, options, random.Random(7)) for n in range(12)]
+    assert waits == [retry_delay(n, options, random.Random(7)) for n in range(12)]
+    assert all(0 <= w <= min(5.0, 0.25 * 2**n) for n, w in enumerate(waits))
+    spread = [retry_delay(3, options, random.Random(seed)) for seed in range(200)]
+    assert min(spread) < 0.5 and max(spread) > 1.5  # drawn over [0, 2 s], not a fixed wait
+    assert retry_delay(10_000, options, random.Random(1)) <= 5.0  # no overflow far out

@@ -188,3 +188,13 @@ def carrier_model() -> TediModel:
     mean[layout.root_height] = 90.0
     norm = Normalizer(mean, torch.ones(layout.channels))
     return TediModel(config, network, skeleton, layout, norm, 7, {"data_fingerprint": "carrier"})
+
+
+def humanoid_model() -> TediModel:
+    """tiny_model() on tests.helpers.rigs.HUMANOID: the bundled model's joint names, so the
+    built-in rigs (VRM, Mixamo, UE5) fit it."""
+    from tests.helpers.rigs import HUMANOID
+
+    parents = tuple(HUMANOID.parents)
+    skeleton = Skeleton(HUMANOID.names, parents, HUMANOID.offsets, (None,) * len(parents), root=1)
+    return tiny_model(skeleton=skeleton)

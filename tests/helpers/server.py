@@ -18,6 +18,7 @@ from websockets.sync.client import ClientConnection
 
 from tedi_core.model.checkpoint import TediModel
 from tedi_server.app import create_app
+from tedi_server.cli import uvicorn_options
 from tedi_server.frames import decode_message
 from tedi_server.settings import Settings
 from tests.helpers.models import tiny_model
@@ -47,9 +48,10 @@ class LiveServer:
 
 
 def run_server(app: FastAPI) -> Iterator[str]:
-    config = uvicorn.Config(
-        app, host="127.0.0.1", port=0, log_level="warning", ws="websockets-sansio"
-    )
+    """Serve `app` with tedi-serve's own uvicorn options (its WebSocket message limit
+    included), on loopback at a free port."""
+    options = uvicorn_options(app.state.tedi.settings, "warning", access_log=False)
+    config = uvicorn.Config(app, **{**options, "host": "127.0.0.1", "port": 0})
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()

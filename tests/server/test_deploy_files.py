@@ -1,5 +1,7 @@
-"""docker/: the Dockerfile passes hadolint, compose.yaml and nginx.conf agree on the replicas,
-and the image's health check answers as it should. (Docker itself does not run here.)"""
+"""docker/: the Dockerfile passes hadolint and finds what it mounts in the build context,
+compose.yaml and nginx.conf agree on the replicas and on the files nginx reads, compose.yaml
+refuses to start without its keys and certificate and publishes on loopback by default, and
+the image's health check answers as it should. (Docker itself does not run here.)"""
 
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from tests.helpers.paths import REPO
 from tests.helpers.server import LiveServer
 
 DOCKER = REPO / "docker"
+GLOB = {"**": ".*", "*": "[^/]*", "?": "[^/]"}  # .dockerignore's wildcards, as regexes
 
 
 def test_the_dockerfile_passes_hadolint() -> None:
@@ -65,12 +68,89 @@ def test_compose_and_nginx_name_the_same_replicas() -> None:
     assert set(gpu["services"]) == set(replicas)
 
 
-def test_the_health_check_follows_healthz(
-    live: LiveServer, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_compose_needs_its_keys_and_certificate_and_publishes_on_loopback() -> None:
+    """`${VAR:?message}`: compose refuses to start while VAR is unset, and says how to set it."""
+    compose = yaml.safe_load((DOCKER / "compose.yaml").read_text())
+    services = compose["services"]
+    for name in ("replica-a", "replica-b"):
+        env = services[name]["environment"]
+        for key in ("TEDI_API_KEY", "TEDI_ADMIN_KEY"):
+            assert re.fullmatch(rf"\$\{{{key}:\?[^}}]*openssl rand -hex 24\}}", env[key]), env[key]
+    nginx = services["nginx"]
+    certs = [v for v in nginx["volumes"] if v.endswith(":/etc/nginx/certs:ro")]
+    assert len(certs) == 1 and certs[0].startswith("${TEDI_TLS_DIR:?"), certs
+    published = {p.rsplit(":", 1)[1]: p for p in nginx["ports"]}
+    assert set(published) == {"443", "80"}
+    assert all(p.startswith("${TEDI_BIND:-127.0.0.1}:") for p in published.values()), published
+
+
+def test_compose_has_no_dollar_that_compose_would_misread() -> None:
+    """Every `$` in a value starts `${...}` or is doubled: compose refuses anything else (a
+    `$(openssl ...)` in a message, say) as an invalid template."""
+    for path in ("compose.yaml", "compose.gpu.yaml"):
+        for line in (DOCKER / path).read_text().splitlines():
+            value = line.split(" #", 1)[0] if not line.lstrip().startswith("#") else ""
+            assert re.search(r"\$(?![{$])", value.replace("$$", "")) is None, line
+
+
+def test_nginx_reads_only_files_compose_mounts_beside_it() -> None:
+    """nginx.conf names its certificate and include relative to its own folder, /etc/nginx in
+    the image (the test of nginx.conf puts the same names beside its copy)."""
+    conf = (DOCKER / "nginx.conf").read_text()
+    volumes = yaml.safe_load((DOCKER / "compose.yaml").read_text())["services"]["nginx"]["volumes"]
+    mounted = [v.rsplit(":", 2)[1] for v in volumes]
+    assert "/etc/nginx/nginx.conf" in mounted
+    named = re.findall(r"^\s*(?:ssl_certificate|ssl_certificate_key|include) (\S+);", conf, re.M)
+    assert len(named) == 3, named
+    for name in named:
+        assert not name.startswith("/"), name
+        path = f"/etc/nginx/{name}"
+        assert any(path == m or path.startswith(f"{m}/") for m in mounted), (name, mounted)
+    for volume in volumes:  # the files themselves, where they ship in docker/
+        source = volume.split(":", 1)[0]
+        if source.startswith("./"):
+            assert (DOCKER / source).is_file(), source
+
+
+def test_what_the_dockerfile_mounts_is_in_the_build_context() -> None:
+    """The build context is the repository root filtered by .dockerignore: a file the
+    Dockerfile bind-mounts must get through it, or the build stops there."""
+    text = (DOCKER / "Dockerfile").read_text()
+    ignore = (REPO / ".dockerignore").read_text()
+    sources = re.findall(r"--mount=type=bind,source=([^,\s]+)", text)
+    assert "docker/requirements.lock" in sources
+    for source in sources:
+        assert (REPO / source).is_file(), source
+        assert not dockerignored(source, ignore), f"{source}: add !{source} to .dockerignore"
+
+
+def dockerignored(path: str, ignore: str) -> bool:
+    """Whether .dockerignore's text `ignore` leaves `path` (relative to the repository) out of
+    the build context: its patterns in order, the last one that matches the path or a folder
+    above it deciding, `!` letting it back in (Docker's rules, for the patterns used there)."""
+    parts = path.split("/")
+    candidates = ["/".join(parts[: i + 1]) for i in range(len(parts))]
+    ignored = False
+    for line in ignore.splitlines():
+        pattern = line.strip()
+        if not pattern or pattern.startswith("#"):
+            continue
+        negated = pattern.startswith("!")
+        pattern = pattern.lstrip("!").strip("/")
+        pieces = re.split(r"(\*\*|\*|\?)", pattern)
+        regex = "".join(GLOB.get(piece, re.escape(piece)) for piece in pieces)
+        if any(re.fullmatch(regex, c) for c in candidates):
+            ignored = not negated
+    return ignored
+
+
+def test_the_health_check_follows_livez(live: LiveServer, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("TEDI_PORT", live.url.rsplit(":", 1)[1])
     assert healthcheck.main() == 0
-    live.app.state.tedi.draining = True  # a draining replica answers 503
+    state = live.app.state.tedi
+    state.draining = True  # draining is not dying: no restart
+    assert healthcheck.main() == 0
+    monkeypatch.setattr(state.engine, "alive", lambda: False)  # /livez answers 503
     assert healthcheck.main() == 1
     monkeypatch.setenv("TEDI_PORT", "9")  # nothing listens there
     assert healthcheck.main() == 1

@@ -46,3 +46,14 @@ def test_a_replica_tag_is_short_lowercase_and_alphanumeric() -> None:
     for bad in ("A", "a-b", "", "x" * 17):
         with pytest.raises(ValueError, match="replica"):
             Settings(replica=bad)
+
+
+def test_the_keys_are_secrets_that_never_print(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TEDI_API_KEY", "api-s3cret")
+    monkeypatch.setenv("TEDI_ADMIN_KEY", "admin-s3cret")
+    s = Settings()
+    for shown in (repr(s), str(s), s.model_dump_json(), str(s.model_dump())):
+        assert "s3cret" not in shown and "**********" in shown
+    assert s.api_key is not None and s.api_key.get_secret_value() == "api-s3cret"
+    assert s.admin_key is not None and s.admin_key.get_secret_value() == "admin-s3cret"
+    assert Settings(api_key=None).api_key is None

@@ -57,3 +57,22 @@ def test_the_soak_command_writes_its_report_and_plot(tmp_path: Path) -> None:
     code = main([*argv, "--json"])
     assert out.exists() and png.read_bytes()[:4] == b"\x89PNG"
     assert code in (0, 1)  # 1: a target missed, e.g. fps on a loaded machine
+
+
+def test_a_churning_soak_with_a_state_dir_makes_many_sessions_and_leaves_no_file(
+    tmp_path: Path,
+) -> None:
+    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
+    state = tmp_path / "state"
+    report = soak(
+        2, 0.1, checkpoint, sample_s=0.5, log=lambda _: None, churn_s=1.0, state_dir=str(state)
+    )
+    assert report["lost"] == 0 and report["duplicated"] == 0, report
+    assert not report["client_errors"] and report["server_alive"], report
+    assert report["sessions_created"] >= 6  # 6 s of two clients, each session about 1 s
+    assert report["state_files_max"] >= 1  # the server did write its sessions there
+    assert report["state_files_left"] == 0
+    assert report["targets"]["no session file left after every session is deleted"]
+    with pytest.raises(ValueError, match="not empty"):
+        (state / "x.json").write_text("{}")
+        soak(1, 0.05, checkpoint, state_dir=str(state))
