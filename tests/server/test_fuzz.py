@@ -16,7 +16,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from schemathesis.checks import positive_data_acceptance
+from schemathesis.checks import not_a_server_error, positive_data_acceptance
 from schemathesis.specs.openapi.checks import ignored_auth
 from websockets.exceptions import ConnectionClosed
 
@@ -31,6 +31,9 @@ from tests.helpers.synthetic import clip_bvh
 # on a case as one it generated, so it expects a valid token refused (test_api.py checks the
 # 401s and 403s exactly).
 EXCLUDED = [positive_data_acceptance, ignored_auth]
+# The probes answer 503 by design (draining, a dead engine, or, for /readyz, full: this
+# server's pool of sessions can fill its measured capacity); their schema says so.
+PROBES = ("/livez", "/readyz", "/healthz")
 EXAMPLES = 50  # per operation, at most (hypothesis stops early on small inputs)
 API_KEY = "fuzz-key"
 POOL = 3  # sessions whose ids and tokens the fuzzer uses
@@ -109,7 +112,10 @@ def _fuzz(operation: Any, fuzzed: LiveServer, pool: list[dict[str, Any]]) -> Non
         who = data.draw(st.integers(0, POOL - 1))
         how = data.draw(CREDENTIALS)
         _steer(case, _use_session(case, fuzzed, pool, who, how), data)
-        case.call_and_validate(excluded_checks=EXCLUDED)
+        probe = case.operation.path in PROBES
+        case.call_and_validate(
+            excluded_checks=[*EXCLUDED, not_a_server_error] if probe else EXCLUDED
+        )
 
     run()
 
