@@ -48,12 +48,14 @@ class Reader:
     created: int = 0  # sessions made
     refused: int = 0  # creations answered 429 (at capacity), then retried
     since: float = 0.0  # time.monotonic() when the current session's stream began
+    streaming: bool = False  # reading a session's stream now
 
     def begin(self) -> None:
         """A new session: its seqs start over."""
         self.created += 1
         self.last_seq = None
         self.since = time.monotonic()
+        self.streaming = True
 
     def take(self, seq: int) -> None:
         if self.last_seq is not None:
@@ -148,6 +150,7 @@ async def _read(
                     end = math.inf if life is None else time.monotonic() + life
                     while not stop.is_set() and time.monotonic() < end:
                         reader.take(int(decode_message(await ws.recv())["seq"]))
+                    reader.streaming = False
                 auth = {"Authorization": f"Bearer {made['token']}"}
                 (await http.delete(f"/sessions/{made['id']}", headers=auth)).raise_for_status()
                 if churn_s is None:
@@ -186,7 +189,7 @@ async def _sample(
             fps = [  # sessions that streamed through the whole interval
                 (c - b) / (now - last_t)
                 for c, b, r, m, n in zip(counts, last_counts, readers, made, last_made, strict=True)
-                if m == n and r.since <= last_t
+                if m == n and r.since <= last_t and r.streaming
             ]
             errors = int(counter(text, "tedi_engine_errors_total"))
             files = session_files(state_dir)

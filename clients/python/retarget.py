@@ -28,6 +28,7 @@ meet the ground where the source's did.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -102,19 +103,30 @@ UE5_MANNY: dict[str, str] = {
 BUILTIN_MAPS: dict[str, dict[str, str]] = {"mixamo": MIXAMO, "vrm": VRM, "ue5": UE5_MANNY}
 
 
+def _hamilton() -> np.ndarray:
+    """(16, 4) H with q * r = (q_i r_j) H over the 16 products i, j (w, x, y, z order)."""
+    h = np.zeros((4, 4, 4))
+    for i, j, k, sign in [
+        (0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
+        (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
+        (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
+        (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1),
+    ]:  # fmt: skip
+        h[i, j, k] = sign
+    return h.reshape(16, 4)
+
+
+_HAMILTON = _hamilton()
+
+
 def quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(..., 4) Hamilton product q * r (apply r, then q), broadcasting over leading axes."""
-    w1, x1, y1, z1 = np.moveaxis(q, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(r, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
-    )
+    """(..., 4) Hamilton product q * r (apply r, then q), broadcasting over leading axes.
+
+    One outer product and one matrix product (the products' signs in _HAMILTON), a few
+    numpy calls whatever the batch: retargeting calls this per level of a skeleton per frame.
+    """
+    outer = np.asarray(q, dtype=np.float64)[..., :, None] * np.asarray(r)[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 16) @ _HAMILTON
 
 
 def quat_inv(q: np.ndarray) -> np.ndarray:
@@ -244,6 +256,8 @@ class Retarget:
             quat_inv(rest_world_s[self._pairs[:, 0]]), rest_world_t[self._pairs[:, 1]]
         )  # (M, 4)
         self.scale = self._leg_scale(names, foot)
+        self._mapped = np.full(len(target.parents), -1)  # (Jt,) pair index of each target joint
+        self._mapped[self._pairs[:, 1]] = np.arange(len(self._pairs))
 
     def _leg_scale(self, names: Mapping[str, str], foot: str | None) -> float:
         if foot is None:
@@ -273,26 +287,26 @@ class Retarget:
                 f"rotations are {rotations.shape}, the source has J={len(self.source.names)}"
             )
         world_s = _world(self.source.parents, rotations)  # (N, J, 4)
-        parents = self.target.parents
-        mapped = np.full(len(parents), -1)
-        mapped[self._pairs[:, 1]] = np.arange(len(self._pairs))
+        parents = np.asarray(self.target.parents)
         world_t = np.empty((*rotations.shape[:-2], len(parents), 4))  # (N, Jt, 4)
-        local_t = np.empty_like(world_t)
-        for j in topological_order(parents):
-            p, m = parents[j], mapped[j]
-            above = world_t[..., p, :] if p >= 0 else None
-            if m >= 0:
-                world_t[..., j, :] = quat_mul(world_s[..., self._pairs[m, 0], :], self._bridge[m])
-                local_t[..., j, :] = (
-                    world_t[..., j, :]
-                    if above is None
-                    else quat_mul(quat_inv(above), world_t[..., j, :])
-                )
-            else:
-                local_t[..., j, :] = self._target_rest[j]
-                world_t[..., j, :] = (
-                    local_t[..., j, :] if above is None else quat_mul(above, local_t[..., j, :])
-                )
+        for level in depth_levels(self.target.parents):  # a level's parents are all placed
+            m = self._mapped[level]
+            on, off = level[m >= 0], level[m < 0]
+            world_t[..., on, :] = quat_mul(
+                world_s[..., self._pairs[m[m >= 0], 0], :], self._bridge[m[m >= 0]]
+            )
+            top, hang = off[parents[off] < 0], off[parents[off] >= 0]
+            world_t[..., top, :] = self._target_rest[top]
+            world_t[..., hang, :] = quat_mul(
+                world_t[..., parents[hang], :], self._target_rest[hang]
+            )
+        local_t = world_t.copy()
+        below = np.flatnonzero(parents >= 0)
+        local_t[..., below, :] = quat_mul(
+            quat_inv(world_t[..., parents[below], :]), world_t[..., below, :]
+        )
+        unmapped = np.flatnonzero(self._mapped < 0)
+        local_t[..., unmapped, :] = self._target_rest[unmapped]  # exactly their bind
         return self.scale * np.asarray(root, dtype=np.float64), local_t
 
 
@@ -342,14 +356,31 @@ def topological_order(parents: Sequence[int]) -> list[int]:
 
 
 def _world(parents: Sequence[int], local: np.ndarray) -> np.ndarray:
-    """(..., J, 4) locals to world rotations, W_j = W_p * q_j."""
-    world = np.empty_like(local, dtype=np.float64)
-    for j in topological_order(parents):
-        p = parents[j]
-        world[..., j, :] = (
-            local[..., j, :] if p < 0 else quat_mul(world[..., p, :], local[..., j, :])
-        )
+    """(..., J, 4) locals to world rotations, W_j = W_p * q_j, one depth level at a time."""
+    local = np.asarray(local, dtype=np.float64)
+    world = np.empty_like(local)
+    index = np.asarray(parents)
+    for level in depth_levels(parents):
+        top, hang = level[index[level] < 0], level[index[level] >= 0]
+        world[..., top, :] = local[..., top, :]
+        world[..., hang, :] = quat_mul(world[..., index[hang], :], local[..., hang, :])
     return world
+
+
+@functools.lru_cache(maxsize=64)
+def _levels(parents: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    depth = {j: 0 for j in topological_order(parents)}
+    for j in topological_order(parents):
+        if parents[j] >= 0:
+            depth[j] = depth[parents[j]] + 1
+    most = max(depth.values(), default=-1)
+    return tuple(np.array([j for j in depth if depth[j] == d], dtype=int) for d in range(most + 1))
+
+
+def depth_levels(parents: Sequence[int]) -> tuple[np.ndarray, ...]:
+    """The joints by depth: the tops first, then their children, and so on (each level's
+    parents lie in the levels before it)."""
+    return _levels(tuple(int(p) for p in parents))
 
 
 def _chain_length(rig: Rig, joint: int) -> float:
