@@ -44,6 +44,7 @@ class StreamRig:
     retarget: Retarget
     name: str  # the built-in rig's name, or "session"
     model_units: bool  # a built-in rig shares the skeleton's units; an uploaded one has its own
+    upload: dict[str, Any] | None = None  # an uploaded rig's body as given (snapshots carry it)
 
     def describe(self, scale: float) -> dict[str, Any]:
         """The hello's "rig": the joints frames list, in order, with offsets in wire units."""
@@ -116,9 +117,9 @@ class ModelRigs:
         """A rig from PUT /sessions/{id}/rig: {"rig": {...}, "map": name, object or null}."""
         rig = rig_from_json(body.get("rig"), MAX_JOINTS)
         names = self._map(body.get("map"), rig)
-        return StreamRig(
-            retarget_for(self.skeleton, rig, names, reference=self.pose), SESSION, False
-        )
+        retarget = retarget_for(self.skeleton, rig, names, reference=self.pose)
+        upload = {"rig": body.get("rig"), "map": body.get("map")}
+        return StreamRig(retarget, SESSION, False, upload)
 
     def _map(self, value: Any, rig: TargetRig) -> dict[str, str] | None:
         if value is None:

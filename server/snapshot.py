@@ -4,7 +4,8 @@ The snapshot holds the stream (noisy buffer, levels, random generator state, pin
 pins, the labels of the buffer's frames, the label plan, the guidance scale, the live command),
 its schedule (guides, trajectory path, origin), its foot lock's state (None where it has none;
 the restoring server builds the lock, state.py), the session's counters, its live command as
-asked and whether its gait is the commands' or the client's, so a session made from it emits the
+asked, whether its gait is the commands' or the client's, and the rig uploaded to it (as
+uploaded; the restoring server rebuilds it, state.py), so a session made from it emits the
 frames the original would have emitted next, bit for bit, on any server running the same model
 (checked by the model's step and data fingerprint). Frames already emitted are not part of it
 (a client resumes from `next_seq`) unless it is taken with `history=True`: then it also holds
@@ -99,6 +100,7 @@ def _take(session: Session, model: TediModel) -> dict[str, Any]:
         "control": None
         if session.control is None
         else {**session.control[0].model_dump(), "frame": session.control[1]},
+        "rig": None if session.rig is None else session.rig.upload,
     }
 
 

@@ -371,7 +371,7 @@ def plot(report: dict[str, Any], path: str) -> None:
         f"tedi-bench soak: {report['sessions']} sessions, s = {report['frames_per_step']}, "
         f"{report['minutes']:g} min"
         + ("" if report.get("churn_s") is None else f", {report['sessions_created']} made in all")
-        + f"; lost {report['lost']}, RSS growth "
+        + f"\nlost {report['lost']}, RSS growth "
         f"{report['rss_growth_mb']} MiB after warm-up"
     )
     fig.tight_layout()

@@ -248,6 +248,8 @@ class ServerState:
                 data, self.model, self.engine.samplers[s], session_id, self.history(fps)
             )
             session.foot_lock = self.engine.new_foot_lock(data.get("foot_lock"))
+            if data.get("rig") is not None:  # the rig uploaded to it (PUT /sessions/{id}/rig)
+                session.rig = self.rigs.uploaded(data["rig"])
         except (ValueError, RuntimeError) as err:  # RuntimeError: a bad generator state
             raise ApiError(422, f"snapshot refused: {err}") from err
         return session

@@ -3,8 +3,8 @@
     PUT    /sessions/{id}/rig    the rig (joints, offsets, binds) and the joint name map
     DELETE /sessions/{id}/rig    forget it
 
-The rig lives with the session on this replica: it is not part of the session's snapshot, so
-a client whose session moved (drain) or came back from a crash uploads it again.
+The rig is part of the session's snapshot (as uploaded), so it moves with the session: after
+a drain, a crash's recovery or a snapshot restored elsewhere, ?rig=session streams on.
 """
 
 from __future__ import annotations

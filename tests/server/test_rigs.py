@@ -128,3 +128,20 @@ def test_a_skeleton_without_the_bundled_names_has_no_builtin_rig(live: LiveServe
     s = live.create(seed=5)
     code, reason = _closed(live, s, rig="vrm")
     assert code == 4422 and "upload" in reason
+
+
+def test_an_uploaded_rig_moves_with_the_sessions_snapshot(humanoid: LiveServer) -> None:
+    s = humanoid.create(seed=7)
+    rig = rig_to_json(retarget_for(_skeleton(humanoid), "ue5").target)
+    body = {"rig": rig, "map": "ue5"}
+    r = humanoid.http.put(f"/sessions/{s['id']}/rig", json=body, headers=humanoid.auth(s))
+    assert r.status_code == 200, r.text
+    snap = humanoid.http.get(f"/sessions/{s['id']}/snapshot", headers=humanoid.auth(s)).json()
+    assert snap["rig"] == body
+    copy = humanoid.http.post("/sessions", json={"snapshot": snap})
+    assert copy.status_code == 201, copy.text
+    url = humanoid.stream_url(copy.json(), format="json", pace="fast", rig="session")
+    with connect(url) as ws:  # the copy goes on from the snapshot's next frame
+        greeting, on_rig = hello(ws), frames(ws, N)
+    assert greeting["rig"]["names"] == rig["names"] and len(on_rig) == N
+    assert on_rig[0]["seq"] == snap["next_seq"]
