@@ -115,7 +115,7 @@ def test_files_that_are_no_rig_are_refused(tmp_path: Path) -> None:
             load_rig(tmp_path / name)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def humanoid() -> Iterator[LiveServer]:
     """A server of a tiny model on a skeleton with the bundled model's joint names."""
     yield from make_server(humanoid_model())

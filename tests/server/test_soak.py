@@ -37,16 +37,30 @@ def test_step_latency_comes_from_the_metrics_histogram_between_two_reads() -> No
     assert before.since(before) == (None, None)
 
 
-def test_a_short_soak_loses_nothing_and_memory_stays_flat(tmp_path: Path) -> None:
+def test_a_short_churning_soak_loses_nothing_memory_stays_flat_and_no_file_is_left(
+    tmp_path: Path,
+) -> None:
+    """Two clients for 6 s, each deleting its session after about a second and making the
+    next, the server keeping its sessions in a state dir (crash recovery)."""
     checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
-    report = soak(2, 0.1, checkpoint, sample_s=0.5, log=lambda _: None)
+    state = tmp_path / "state"
+    report = soak(
+        2, 0.1, checkpoint, sample_s=0.5, log=lambda _: None, churn_s=1.0, state_dir=str(state)
+    )
     assert report["lost"] == 0 and report["duplicated"] == 0, report
-    assert not report["client_errors"] and report["server_alive"]
+    assert not report["client_errors"] and report["server_alive"], report
     assert report["engine_errors"] == 0
     assert len(report["samples"]) == 12
-    assert report["frames_received"] > 2 * 30 * 4
+    assert report["frames_received"] > 2 * 30 * 3  # 6 s of two clients, less each new start
     if Path("/proc/self/status").exists():
         assert report["rss_growth_mb"] is not None and report["rss_growth_mb"] <= 32
+    assert report["sessions_created"] >= 6  # each session lives about 1 s
+    assert report["state_files_max"] >= 1  # the server did write its sessions there
+    assert report["state_files_left"] == 0
+    assert report["targets"]["no session file left after every session is deleted"]
+    (state / "x.json").write_text("{}")
+    with pytest.raises(ValueError, match="not empty"):
+        soak(1, 0.05, checkpoint, state_dir=str(state))
 
 
 def test_the_soak_command_writes_its_report_and_plot(tmp_path: Path) -> None:
@@ -57,22 +71,3 @@ def test_the_soak_command_writes_its_report_and_plot(tmp_path: Path) -> None:
     code = main([*argv, "--json"])
     assert out.exists() and png.read_bytes()[:4] == b"\x89PNG"
     assert code in (0, 1)  # 1: a target missed, e.g. fps on a loaded machine
-
-
-def test_a_churning_soak_with_a_state_dir_makes_many_sessions_and_leaves_no_file(
-    tmp_path: Path,
-) -> None:
-    checkpoint = save_model(tiny_model(), tmp_path / "tiny.pt")
-    state = tmp_path / "state"
-    report = soak(
-        2, 0.1, checkpoint, sample_s=0.5, log=lambda _: None, churn_s=1.0, state_dir=str(state)
-    )
-    assert report["lost"] == 0 and report["duplicated"] == 0, report
-    assert not report["client_errors"] and report["server_alive"], report
-    assert report["sessions_created"] >= 6  # 6 s of two clients, each session about 1 s
-    assert report["state_files_max"] >= 1  # the server did write its sessions there
-    assert report["state_files_left"] == 0
-    assert report["targets"]["no session file left after every session is deleted"]
-    with pytest.raises(ValueError, match="not empty"):
-        (state / "x.json").write_text("{}")
-        soak(1, 0.05, checkpoint, state_dir=str(state))
