@@ -124,6 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _existing_session_options(p: argparse.ArgumentParser) -> None:
+    """--session and --token: a session already running, instead of a new one."""
+    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
+    p.add_argument(
+        "--token", help="the existing session's token (write --token=T: it may begin with -)"
+    )
+
+
 def _new_session_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="random seed of a new session (default: drawn)")
     p.add_argument(
@@ -250,10 +258,7 @@ def _watch_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser])
         "second the frames per second received and their latency: how late each frame arrived "
         "against the stream clock, where the earliest-arriving frame counts as on time.",
     )
-    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
-    p.add_argument(
-        "--token", help="the existing session's token (write --token=T: it may begin with -)"
-    )
+    _existing_session_options(p)
     p.add_argument(
         "--seconds", type=float, help="stop after this much stream time (default: at Ctrl-C)"
     )
@@ -320,10 +325,7 @@ def _drive_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument(
         "--out", metavar="FILE.bvh", help="also record the frames to a BVH (or .glb) file"
     )
-    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
-    p.add_argument(
-        "--token", help="the existing session's token (write --token=T: it may begin with -)"
-    )
+    _existing_session_options(p)
     _new_session_options(p)
     _rig_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -851,10 +853,7 @@ def _vmc_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "(OSC over UDP): the VRM humanoid's bones, retargeted from the model's skeleton, in "
         "Unity's axes and metres (clients/python/vmc.py). Runs until Ctrl-C or --seconds.",
     )
-    p.add_argument("--session", metavar="ID", help="an existing session (default: a new one)")
-    p.add_argument(
-        "--token", help="the existing session's token (write --token=T: it may begin with -)"
-    )
+    _existing_session_options(p)
     p.add_argument(
         "--host", default=DEFAULT_HOST, help="the VMC receiver's host (default: %(default)s)"
     )
