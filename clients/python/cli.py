@@ -156,10 +156,10 @@ def _new_session_options(p: argparse.ArgumentParser) -> None:
 def _record_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = commands.add_parser(
         "record",
-        help="create a session, steer it, and record its frames to a BVH file",
+        help="create a session, steer it, and record its frames to a BVH or glTF file",
         description="Create a session (optionally from a primer), schedule guides and a "
-        "trajectory, record --seconds of frames to a BVH file of the model's skeleton, then "
-        "delete the session (unless --keep).",
+        "trajectory, record --seconds of frames to a BVH (or .glb) file of the model's "
+        "skeleton or, with --rig, of another rig, then delete the session (unless --keep).",
     )
     p.add_argument(
         "--seconds",

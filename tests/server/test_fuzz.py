@@ -42,7 +42,10 @@ CLIP_BVH = clip_bvh(24, 5)
 
 @pytest.fixture(scope="module")
 def fuzzed() -> Iterator[LiveServer]:
-    for live in make_server(max_sessions=24, api_key=API_KEY):
+    # No capacity admission (TEDI_CAPACITY_BUDGET=0): the fuzzer's sessions would fill a slow
+    # machine's measured capacity, and the pool's re-creations would get 429s that say
+    # nothing about the schema (test_capacity.py tests the admission).
+    for live in make_server(max_sessions=24, api_key=API_KEY, capacity_budget=0):
         live.http.headers["X-API-Key"] = API_KEY  # the fixtures' own sessions
         yield live
 
