@@ -62,21 +62,28 @@ class Frame:
         _, pos = forward_kinematics(self.skeleton, self.local, self.world_root)
         return pos.float().numpy()
 
+    def pose_message(self, root: list[float], rotations: list[list[float]]) -> dict[str, Any]:
+        """The frame's message with this root and these rotations (the model's own, converted
+        to the stream's conventions, or another rig's: rigs.py); no positions."""
+        msg: dict[str, Any] = {
+            "type": "frame",
+            "seq": self.seq,
+            "t": self.t,
+            "root": root,
+            "rotations": rotations,
+            "contacts": self.contacts.tolist(),
+        }
+        if self.labels is not None:
+            msg["action"], msg["style"] = self.labels
+        return msg
+
     def message(self, positions: bool, wire: WireConventions | None = None) -> dict[str, Any]:
         """The frame's message; `wire` (None: the model's own conventions) scales root and
         positions to the stream's units and reorders its quaternions."""
         scale = np.float32(1.0 if wire is None else wire.scale)
         rotations = self.rotations[:, XYZW] if wire is not None and wire.xyzw else self.rotations
-        msg: dict[str, Any] = {
-            "type": "frame",
-            "seq": self.seq,
-            "t": self.t,
-            "root": (self.root * scale if scale != 1 else self.root).tolist(),
-            "rotations": rotations.tolist(),
-            "contacts": self.contacts.tolist(),
-        }
-        if self.labels is not None:
-            msg["action"], msg["style"] = self.labels
+        root = self.root * scale if scale != 1 else self.root
+        msg = self.pose_message(root.tolist(), rotations.tolist())
         if positions:
             msg["positions"] = (self.positions * scale if scale != 1 else self.positions).tolist()
         return msg

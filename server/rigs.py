@@ -70,8 +70,7 @@ class StreamRig:
         root_t = (root_t * scale).astype(np.float32)
         out = []
         for i, frame in enumerate(frames):
-            msg = frame.message(False)
-            msg["root"], msg["rotations"] = root_t[i].tolist(), quats[i].tolist()
+            msg = frame.pose_message(root_t[i].tolist(), quats[i].tolist())
             if pos is not None:
                 msg["positions"] = (pos[i] * scale).astype(np.float32).tolist()
             out.append(msg)
